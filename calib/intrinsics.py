@@ -89,6 +89,11 @@ class IntrinsicsResult:
         Fraction of a 10x10 grid of image cells that the used views' corners touch.
     found, total : int
         Images where the board was found / images looked at.
+    std_px : dict of str to float
+        Standard deviations of ``fx``, ``fy``, ``cx``, ``cy`` (pixels) from
+        ``cv2.calibrateCameraExtended`` (the fit's covariance scaled by its residual):
+        how well the views pin each down.  A difference to another calibration of the
+        same camera well beyond a few of these is a real difference, not noise.
     """
 
     camera: Camera
@@ -98,6 +103,7 @@ class IntrinsicsResult:
     coverage: float
     found: int
     total: int
+    std_px: dict[str, float] | None = None
 
     def summary(self) -> str:
         """Multi-line human report."""
@@ -110,6 +116,9 @@ class IntrinsicsResult:
             f"  fx {k[0, 0]:.2f}  fy {k[1, 1]:.2f}  cx {k[0, 2]:.2f}  cy {k[1, 2]:.2f}  "
             f"dist {np.array2string(cam.dist, precision=5)}",
         ]
+        if self.std_px:
+            lines.append("  standard deviations: " + "  ".join(
+                f"{n} {v:.2f}" for n, v in self.std_px.items()) + " px")
         worst = sorted(self.per_view_rms.items(), key=lambda kv: -kv[1])[:3]
         lines.append("  worst views: " + ", ".join(f"{n} {r:.3f} px" for n, r in worst))
         for name, why in self.rejected.items():
@@ -196,12 +205,12 @@ def select_diverse(views: list[BoardView], image_size: tuple[int, int], n: int) 
 
 
 def _calibrate(views: list[BoardView], image_size: tuple[int, int], flags: int,
-               ) -> tuple[float, NDArray, NDArray, NDArray]:
+               ) -> tuple[float, NDArray, NDArray, NDArray, dict[str, float]]:
     obj = [v.object_points.astype(np.float32) for v in views]
     img = [v.image_points.astype(np.float32).reshape(-1, 1, 2) for v in views]
     K0 = np.eye(3)  # with CALIB_FIX_ASPECT_RATIO only its ratio fx/fy = 1 is used
     try:
-        rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(
+        rms, K, dist, rvecs, tvecs, std, _, _ = cv2.calibrateCameraExtended(
             obj, img, image_size, K0, None, flags=flags)
     except cv2.error as exc:
         raise CalibrationError(f"cv2.calibrateCamera failed: {exc.msg}") from exc
@@ -209,7 +218,11 @@ def _calibrate(views: list[BoardView], image_size: tuple[int, int], flags: int,
         np.sqrt(np.mean(np.sum((cv2.projectPoints(o, r, t, K, dist)[0].reshape(-1, 2)
                                 - i.reshape(-1, 2)) ** 2, axis=1)))
         for o, i, r, t in zip(obj, img, rvecs, tvecs, strict=True)])
-    return float(rms), K, dist.ravel()[:5], per_view
+    sd = std.ravel()[:4]
+    if flags & cv2.CALIB_FIX_ASPECT_RATIO:  # OpenCV reports fy's; fx = fy * ratio moves with it
+        sd[0] = sd[1] * K[0, 0] / K[1, 1]
+    names = ("fx", "fy", "cx", "cy")
+    return float(rms), K, dist.ravel()[:5], per_view, {n: float(v) for n, v in zip(names, sd)}
 
 
 def calibrate_views(name: str, views: list[BoardView], image_size: tuple[int, int],
@@ -268,7 +281,7 @@ def calibrate_views(name: str, views: list[BoardView], image_size: tuple[int, in
             f"{opt.min_views}; record more sharp views of the whole board at different "
             f"positions and tilts", where)
     flags = opt.cv_flags()
-    rms, K, dist, per_view = _calibrate(usable, image_size, flags)
+    rms, K, dist, per_view, std = _calibrate(usable, image_size, flags)
     for _ in range(3):  # outlier views: recalibrate without them
         limit = max(opt.outlier_ratio * float(np.median(per_view)), opt.outlier_floor_px)
         bad = per_view > limit
@@ -278,11 +291,11 @@ def calibrate_views(name: str, views: list[BoardView], image_size: tuple[int, in
             if r > limit:
                 rejected[v.source] = f"outlier view (RMS {r:.2f} px > {limit:.2f} px)"
         usable = [v for v, b in zip(usable, bad, strict=True) if not b]
-        rms, K, dist, per_view = _calibrate(usable, image_size, flags)
+        rms, K, dist, per_view, std = _calibrate(usable, image_size, flags)
     camera = Camera(name, image_size, K, dist, rms_px=rms)
     return IntrinsicsResult(camera, rms, {v.source: float(r) for v, r in
                                           zip(usable, per_view, strict=True)},
-                            rejected, coverage(usable, image_size), len(views), total)
+                            rejected, coverage(usable, image_size), len(views), total, std)
 
 
 def calibrate_intrinsics(name: str, board: BoardSpec, images: str | Path | None = None,

@@ -51,6 +51,34 @@ def test_default_pipeline_on_opencv_set(chessboard_dir: Path) -> None:
     assert r.camera.rms_px == pytest.approx(r.rms_px)
 
 
+
+def test_default_differs_from_published_because_the_11px_window_corrupts_tilted_views(
+        chessboard_dir: Path) -> None:
+    """Why the default's fx is ~3 px below OpenCV's published value, and which is right.
+
+    OpenCV's 11 px half-window (a 23 px search box) reaches the neighbouring corners on
+    the steeply tilted left02 (its per-view RMS is 1.18 px in the published file, 0.16-0.2
+    px for every other view but left13); without left02 and left13 the 11 px calibration
+    moves to within 1 px of the default, whose windows fit every view (all per-view
+    RMS < 0.3 px) and whose fx is stable (leaving any one view out moves it < 0.5 px)."""
+    from limbscope.calib.intrinsics import calibrate_views, detect_views
+
+    board = parse_board("chessboard:9x6:0.025")
+    keep_all = IntrinsicsOptions(flags=("fix_aspect_ratio",), outlier_floor_px=1e9)
+    v11, total, size = detect_views(board, chessboard_dir, subpix_window=11)
+    r11 = calibrate_views("left", v11, size, total, keep_all)
+    assert r11.per_view_rms["left02.jpg"] > 1.0
+    clean = calibrate_views("left", [v for v in v11 if v.source not in
+                                     ("left02.jpg", "left13.jpg")], size, total, keep_all)
+    default = calibrate_intrinsics("left", board, images=chessboard_dir,
+                                   options=IntrinsicsOptions(flags=("fix_aspect_ratio",)))
+    assert max(default.per_view_rms.values()) < 0.3
+    assert abs(clean.camera.K[0, 0] - default.camera.K[0, 0]) < 1.0
+    assert abs(clean.camera.K[1, 2] - default.camera.K[1, 2]) < 1.0
+    # calibrateCameraExtended's standard deviations: the default pins fx down better
+    assert 0 < default.std_px["fx"] < 0.6 < r11.std_px["fx"]
+    assert "standard deviations: fx" in default.summary()
+
 def _qualisys_focals(path: Path) -> dict[str, float]:
     """fx of each camera from Calib.qca.txt (sensor sub-pixels / 64)."""
     text = path.read_text()
