@@ -37,7 +37,7 @@ except ImportError as exc:  # the optional extra is missing
     ) from None
 
 from limbscope.app.review_model import ReviewModel, open_review
-from limbscope.viz.frame_source import FrameSource
+from limbscope.viz.frame_source import FrameSource, warm_frame_counts
 from limbscope.viz.overlays import OverlayStyle, blank_view, draw_overlays
 from limbscope.viz.plots import AnglePlots
 from limbscope.viz.review_data import ANGLE_COLUMNS, BONES, JOINTS
@@ -57,52 +57,132 @@ _KEYS_HELP = (
 _STEP_KEYS = {QtCore.Qt.Key.Key_Right: 1, QtCore.Qt.Key.Key_Left: -1}
 
 
-def _pixmap(img: NDArray) -> QtGui.QPixmap:
-    """BGR uint8 image -> QPixmap (Qt reads BGR directly; copied)."""
-    img = np.ascontiguousarray(img)
-    h, w, _ = img.shape
-    qimg = QtGui.QImage(img.data, w, h, 3 * w, QtGui.QImage.Format.Format_BGR888)
-    return QtGui.QPixmap.fromImage(qimg.copy())
+class _ImageView(QtWidgets.QWidget):
+    """Shows a numpy BGR image centred and fitted (aspect kept); reports clicks in image pixels.
 
-
-class _ImageLabel(QtWidgets.QLabel):
-    """A label showing a numpy image scaled to fit; reports clicks in image pixels."""
+    Unlike a ``QLabel`` pixmap, a new image repaints only this widget (no
+    layout pass, no pixmap conversion) and, when the caller says which
+    rectangles changed, only those.  ``fit`` resizes an image to the widget
+    with OpenCV; a widget resized since shows its image scaled by Qt until
+    the next one comes.
+    """
 
     clicked = QtCore.Signal(float, float)
+    BACKGROUND = QtGui.QColor(40, 40, 40)
 
     def __init__(self, parent: QtWidgets.QWidget | None = None) -> None:
         super().__init__(parent)
         self.setMinimumSize(80, 60)
-        self.setAlignment(QtCore.Qt.AlignmentFlag.AlignCenter)
         self.setSizePolicy(
             QtWidgets.QSizePolicy.Policy.Ignored, QtWidgets.QSizePolicy.Policy.Ignored
         )
-        self._shape: tuple[int, int] = (1, 1)
+        self.setAttribute(QtCore.Qt.WidgetAttribute.WA_OpaquePaintEvent)
+        self._shape: tuple[int, int] = (1, 1)  # (h, w) of the image clicks are reported in
+        self._img: NDArray | None = None  # what is shown (the QImage reads its buffer)
+        self._qimg: QtGui.QImage | None = None
+        self._note = ""
+
+    # ------------------------------------------------------------ images
+    def fit_size(self, w: int, h: int) -> tuple[int, int]:
+        """Size an image of ``w x h`` is shown at (aspect kept)."""
+        s = min(self.width() / w, self.height() / h)
+        return max(1, round(w * s)), max(1, round(h * s))
 
     def fit(self, img: NDArray | None) -> NDArray | None:
-        """``img`` resized to fit the label (aspect kept); ``None`` stays ``None``."""
+        """``img`` resized to fit the widget (aspect kept); ``None`` stays ``None``."""
         if img is None:
             return None
         h, w = img.shape[:2]
-        s = min(self.width() / w, self.height() / h)
-        if s <= 0 or abs(s - 1.0) < 1e-3:
+        size = self.fit_size(w, h)
+        if abs(size[0] - w) <= 1 and abs(size[1] - h) <= 1:
             return img
-        size = (max(1, round(w * s)), max(1, round(h * s)))
-        return cv2.resize(img, size, interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
+        # bilinear down to half size (area averaging at non-integer ratios costs ~5x more)
+        interp = cv2.INTER_AREA if size[0] < w / 2 else cv2.INTER_LINEAR
+        return cv2.resize(img, size, interpolation=interp)
 
-    def show_image(self, img: NDArray) -> None:
-        """Show ``img`` (BGR) fitted to the label, aspect kept (resized with OpenCV: fast)."""
-        self._shape = img.shape[:2]
-        self.setPixmap(_pixmap(self.fit(img)))
+    def show_image(
+        self,
+        img: NDArray,
+        *,
+        source_shape: tuple[int, int] | None = None,
+        dirty: list[tuple[int, int, int, int]] | None = None,
+    ) -> None:
+        """Show BGR ``img`` (fitted with ``fit`` first unless it fits already).
+
+        Parameters
+        ----------
+        source_shape : (h, w), optional
+            The image clicks are reported in (default ``img``'s own shape).
+        dirty : list of (x0, y0, x1, y1), optional
+            The only pixels that differ from the image shown before (same
+            size): just these are repainted.
+        """
+        img = np.ascontiguousarray(self.fit(img))
+        h, w = img.shape[:2]
+        same = self._img is not None and self._img.shape == img.shape
+        self._img = img
+        self._qimg = QtGui.QImage(img.data, w, h, 3 * w, QtGui.QImage.Format.Format_BGR888)
+        self._shape = source_shape or (h, w)
+        self._note = ""
+        if dirty is not None and same:
+            ox, oy = self._origin()
+            for x0, y0, x1, y1 in dirty:
+                self.update(ox + x0, oy + y0, x1 - x0 + 1, y1 - y0 + 1)
+        else:
+            self.update()
+
+    def has_image(self) -> bool:
+        """True once an image was shown."""
+        return self._img is not None
+
+    def set_note(self, text: str) -> None:
+        """Write ``text`` in a corner over the image shown (e.g. 'decoding frame 12')."""
+        if text != self._note:
+            self._note = text
+            self.update()
+
+    def _origin(self) -> tuple[int, int]:
+        h, w = self._img.shape[:2]
+        return (self.width() - w) // 2, (self.height() - h) // 2
+
+    def _target(self) -> QtCore.QRect:
+        h, w = self._img.shape[:2]
+        if w <= self.width() and h <= self.height():
+            ox, oy = self._origin()
+            return QtCore.QRect(ox, oy, w, h)
+        fw, fh = self.fit_size(w, h)
+        return QtCore.QRect((self.width() - fw) // 2, (self.height() - fh) // 2, fw, fh)
+
+    def paintEvent(self, ev: QtGui.QPaintEvent) -> None:  # noqa: N802 (Qt API)
+        p = QtGui.QPainter(self)
+        if self._qimg is None:
+            p.fillRect(self.rect(), self.BACKGROUND)
+            return
+        target = self._target()
+        outside = QtGui.QRegion(self.rect()).subtracted(QtGui.QRegion(target))
+        for r in outside.intersected(ev.region()):
+            p.fillRect(r, self.BACKGROUND)
+        if target.size() == self._qimg.size():
+            r = ev.rect().intersected(target)  # only what needs repainting
+            p.drawImage(r.topLeft(), self._qimg, r.translated(-target.topLeft()))
+        else:
+            p.setRenderHint(QtGui.QPainter.RenderHint.SmoothPixmapTransform)
+            p.drawImage(target, self._qimg)
+        if self._note:
+            fm = p.fontMetrics()
+            box = fm.boundingRect(self._note).adjusted(-4, -3, 4, 3)
+            box.moveTopLeft(target.topLeft() + QtCore.QPoint(6, 6))
+            p.fillRect(box, QtGui.QColor(30, 30, 30, 220))
+            p.setPen(QtGui.QColor(235, 235, 235))
+            p.drawText(box, QtCore.Qt.AlignmentFlag.AlignCenter, self._note)
 
     def mousePressEvent(self, ev: QtGui.QMouseEvent) -> None:  # noqa: N802 (Qt API)
-        pm = self.pixmap()
-        if pm is None or pm.isNull():
+        if self._img is None:
             return
-        ox, oy = (self.width() - pm.width()) / 2, (self.height() - pm.height()) / 2
+        t = self._target()
         pos = ev.position()
         h, w = self._shape
-        self.clicked.emit((pos.x() - ox) * w / pm.width(), (pos.y() - oy) * h / pm.height())
+        self.clicked.emit((pos.x() - t.x()) * w / t.width(), (pos.y() - t.y()) * h / t.height())
 
 
 class Workstation(QtWidgets.QMainWindow):
@@ -125,7 +205,8 @@ class Workstation(QtWidgets.QMainWindow):
         Frame updates whose camera views were drawn from decoded images.
     """
 
-    _images_ready = QtCore.Signal(int)
+    _images_ready = QtCore.Signal(int, int)  # generation, frame
+    _frames_opened = QtCore.Signal(int, object)  # generation, FrameSource
     _decode_failed = QtCore.Signal(int, str)
 
     def __init__(self, model: ReviewModel, *, prefetch: bool = True) -> None:
@@ -133,20 +214,28 @@ class Workstation(QtWidgets.QMainWindow):
         self.frames_shown = 0
         self.views_shown = 0
         self._pending: set[int] = set()
+        self._generation = 0  # bumped per model: late results of an old one are dropped
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="limbscope-decode")
         self._images_ready.connect(self._on_images_ready)
+        self._frames_opened.connect(self._on_frames_opened)
         self._decode_failed.connect(self._on_decode_failed)
         self.last_update_s = 0.0
         self._prefetch = prefetch
         self._thread: threading.Thread | None = None
+        self._prefetched = threading.Event()
         self.model: ReviewModel | None = None
         self.scene: ReviewScene | None = None
         self.frames: FrameSource | None = None
         self._plots: AnglePlots | None = None
+        self._plots_row: int | None = None
         self._observations: dict[str, Any] = {}
         self._observations_frame: int | None = None
         self._timer = QtCore.QTimer(self)
         self._timer.timeout.connect(self._tick)
+        self._relayout = QtCore.QTimer(self)  # redraw the 2D panels once a resize settles
+        self._relayout.setSingleShot(True)
+        self._relayout.setInterval(150)
+        self._relayout.timeout.connect(self._on_resized)
         self._build_ui()
         self.set_model(model)
 
@@ -156,18 +245,26 @@ class Workstation(QtWidgets.QMainWindow):
         # No anti-aliasing (pyvista's 8x MSAA, or FXAA, doubles a software-GL render) and no
         # periodic re-render: the scene renders when the frame or the view changes.
         self.plotter = QtInteractor(self, multi_samples=0, auto_update=False)
+        # Its own native window: a QOpenGLWidget in the main window's widget tree makes Qt
+        # compose the WHOLE window with OpenGL on every repaint of any widget (a full-window
+        # software-GL pass per frame change); native, the camera views and plots repaint as
+        # plain raster regions and only the 3D view goes through GL.
+        self.plotter.setAttribute(QtCore.Qt.WidgetAttribute.WA_NativeWindow)
         self.plotter.interactor.installEventFilter(self)
         self.camera_grid = QtWidgets.QWidget(self)
         self.camera_layout = QtWidgets.QGridLayout(self.camera_grid)
         self.camera_layout.setContentsMargins(0, 0, 0, 0)
         self.camera_layout.setSpacing(2)
-        self.camera_labels: dict[str, _ImageLabel] = {}
-        self.plots_label = _ImageLabel(self)
+        self.camera_labels: dict[str, _ImageView] = {}
+        self.plots_label = _ImageView(self)
         self.plots_label.clicked.connect(self._plot_clicked)
         self.readout = QtWidgets.QLabel(self)
         self.readout.setTextFormat(QtCore.Qt.TextFormat.RichText)
         self.readout.setAlignment(QtCore.Qt.AlignmentFlag.AlignTop)
         self.readout.setMinimumWidth(180)
+        self.readout.setSizePolicy(  # its text changes per frame: no relayout for that
+            QtWidgets.QSizePolicy.Policy.Ignored, QtWidgets.QSizePolicy.Policy.Ignored
+        )
         top = QtWidgets.QSplitter(QtCore.Qt.Orientation.Horizontal)
         top.addWidget(self.plotter.interactor)
         top.addWidget(self.camera_grid)
@@ -206,6 +303,9 @@ class Workstation(QtWidgets.QMainWindow):
         self.jump_box.setKeyboardTracking(False)
         self.jump_box.editingFinished.connect(self._jump)
         self.time_label = QtWidgets.QLabel("")
+        self.time_label.setFixedWidth(  # a changing width would re-lay out the bar per frame
+            self.time_label.fontMetrics().horizontalAdvance("t = 00000.00 s") + 8
+        )
         for w in (self.play_button, back, fwd):
             bar.addWidget(w)
         bar.addWidget(self.slider, 1)
@@ -245,11 +345,20 @@ class Workstation(QtWidgets.QMainWindow):
 
     # ------------------------------------------------------------------ model
     def set_model(self, model: ReviewModel) -> None:
-        """Show ``model`` (rebuilds the scene and camera grid; used by File > Open)."""
+        """Show ``model`` (rebuilds the scene and camera grid; used by File > Open).
+
+        The 3D view, plots and readout come first; the camera videos are
+        opened on a worker thread (``sync_plan`` counts every stream's frames
+        by decoding it, the cameras in parallel) and their views are drawn
+        when that is done.
+        """
         if self.model is not None:
             self.model.disconnect(self._on_row)
             self.set_playing(False)
         self._stop_prefetch()
+        if self.frames is not None:
+            self.frames.close()  # the old session's videos
+        self._generation += 1
         self._pending.clear()
         self._observations, self._observations_frame = {}, None
         self.model = model
@@ -261,24 +370,19 @@ class Workstation(QtWidgets.QMainWindow):
             plotter=self.plotter,
             style=SceneStyle(ghosts=(-5, 5)),
         )
-        self.frames = FrameSource(model.session)
-        if self._prefetch:
-            self._thread = threading.Thread(
-                target=self.frames.prefetch,
-                args=(model.row,),
-                name="limbscope-prefetch",
-                daemon=True,
-            )
+        self.frames = None
+        self._prefetched.clear()
+        self._pool.submit(self._open_frames, self._generation, model.session)
         for lab in self.camera_labels.values():
             lab.deleteLater()
         self.camera_labels = {}
         names = list(model.rig.names)
         cols = 1 if len(names) == 1 else 2
         for i, name in enumerate(names):
-            lab = _ImageLabel(self.camera_grid)
+            lab = _ImageView(self.camera_grid)
             self.camera_layout.addWidget(lab, i // cols, i % cols)
             self.camera_labels[name] = lab
-        self._plots = None
+        self._plots, self._plots_row = None, None
         self.slider.blockSignals(True)
         self.slider.setRange(0, model.n_rows - 1)
         self.slider.blockSignals(False)
@@ -288,6 +392,53 @@ class Workstation(QtWidgets.QMainWindow):
         fps = float(model.session.acquisition.fps) or 15.0
         self._timer.setInterval(max(10, int(1000 / fps)))
         QtCore.QTimer.singleShot(0, lambda: self._on_row(model.row))
+
+    def _open_frames(self, generation: int, session: Any) -> None:
+        """Worker thread: open the session's videos (sync plan, readers) for ``set_model``."""
+        try:
+            warm_frame_counts(session)
+            frames = FrameSource(session)
+        except Exception as exc:  # reported in the window, not lost in the thread
+            log.error("opening the camera videos failed: %s", exc)
+            self._decode_failed.emit(-1, f"cannot open the camera videos: {exc}")
+            return
+        self._frames_opened.emit(generation, frames)
+
+    def _on_frames_opened(self, generation: int, frames: FrameSource) -> None:
+        if generation != self._generation:
+            frames.close()  # a session opened since
+            return
+        frames.set_max_width(self._view_width())
+        self.frames = frames
+        if self._prefetch:
+            self._thread = threading.Thread(
+                target=self._run_prefetch,
+                args=(frames, self.model.row),
+                name="limbscope-prefetch",
+                daemon=True,
+            )
+        self._update_cameras(self.model.row, self.scene.data.frame(self.model.row))
+
+    def _view_width(self) -> int | None:
+        """Width to cache camera frames at: what the views show (None: full resolution)."""
+        widths = [
+            lab.fit_size(*self.model.rig[n].image_size)[0] for n, lab in self.camera_labels.items()
+        ]
+        full = max(self.model.rig[n].image_size[0] for n in self.camera_labels)
+        w = max(widths, default=full)
+        return None if w >= full else max(64, w)
+
+    def _run_prefetch(self, frames: FrameSource, start: int) -> None:
+        try:
+            frames.prefetch(start)
+        except Exception as exc:  # the views decode on demand instead
+            log.error("prefetching camera frames failed: %s", exc)
+        finally:
+            self._prefetched.set()
+
+    def wait_prefetched(self, timeout: float | None = None) -> bool:
+        """Block until the background prefetch of camera frames has finished (benchmarks)."""
+        return self._prefetched.wait(timeout)
 
     def _on_row(self, row: int) -> None:
         t0 = time.perf_counter()
@@ -304,20 +455,29 @@ class Workstation(QtWidgets.QMainWindow):
         self.readout.setText(_readout_html(g, m.title))
         self.last_update_s = time.perf_counter() - t0
         self.frames_shown += 1
-        if self._thread is not None and self._thread.ident is None:
-            self._thread.start()  # after the first frame: not competing with the launch
+        if m.playing and self.frames is not None:
+            nxt = [r for r in (row + 1, row + 2) if r < m.n_rows]
+            ks = [int(m.data.frames[r]) for r in nxt]
+            ks = [k for k in ks if not self.frames.cached(k) and k not in self._pending]
+            if ks:  # read ahead while playing: the next frames are decoded by the time they come
+                self._pending.update(ks)
+                self._pool.submit(self._read_ahead, self._generation, self.frames, ks)
 
     def _update_cameras(self, row: int, g: Any) -> None:
         m = self.model
         k = int(m.data.frames[row])
-        if not self.frames.cached(k):
+        if self.frames is None or not self.frames.cached(k):
             # not decoded yet: say so now, decode off the GUI thread, redraw when ready
+            what = "opening videos" if self.frames is None else f"decoding frame {k}"
             for name, lab in self.camera_labels.items():
-                w, h = m.rig[name].image_size
-                lab.show_image(blank_view((h // 2, w // 2), f"{name}: decoding frame {k}..."))
-            if k not in self._pending:
+                if lab.has_image():
+                    lab.set_note(f"{name}: {what}...")  # the last frame stays until then
+                else:
+                    w, h = lab.fit_size(*m.rig[name].image_size)
+                    lab.show_image(blank_view((h, w), f"{name}: {what}..."))
+            if self.frames is not None and k not in self._pending:
                 self._pending.add(k)
-                self._pool.submit(self._decode, k)
+                self._pool.submit(self._decode, self._generation, self.frames, k)
             return
         gt = None
         if m.truth is not None:
@@ -332,36 +492,89 @@ class Workstation(QtWidgets.QMainWindow):
             obs = self._observations.get(name) if self._observations_frame == k else None
             lab.show_image(draw_overlays(img, cam, g, truth=gt, observation=obs, style=style))
         self.views_shown += 1
+        if self._thread is not None and self._thread.ident is None:
+            self._thread.start()  # after the first views: not competing with the launch
 
-    def _decode(self, k: int) -> None:
+    def _decode(self, generation: int, frames: FrameSource, k: int) -> None:
         """Worker thread: decode frame set ``k`` unless the user has moved on.
 
-        The cameras decode in parallel (OpenCV releases the GIL while decoding).
+        The cameras are read in parallel (OpenCV releases the GIL while decoding).
         """
         try:
-            if self.model is not None and self.model.frame == k:
-                frames = self.frames
-                with ThreadPoolExecutor(max_workers=len(frames.names)) as ex:
-                    list(ex.map(lambda name: frames.image(name, k), frames.names))
+            if generation == self._generation and self.model.frame == k:
+                frames.load(k)
         except Exception as exc:  # reported in the window, not lost in the thread
-            log.error("decoding frame %d failed: %s", k, exc)
-            self._decode_failed.emit(k, str(exc))
+            if generation == self._generation:
+                log.error("decoding frame %d failed: %s", k, exc)
+                self._decode_failed.emit(k, str(exc))
         finally:
-            self._images_ready.emit(k)
+            self._images_ready.emit(generation, k)
 
-    def _on_images_ready(self, k: int) -> None:
+    def _read_ahead(self, generation: int, frames: FrameSource, ks: list[int]) -> None:
+        """Worker thread: decode the frame sets playback shows next."""
+        try:
+            if generation == self._generation:
+                for k in ks:
+                    frames.load(k)
+        except Exception as exc:  # reported in the window, not lost in the thread
+            if generation == self._generation:
+                log.error("reading ahead frames %s failed: %s", ks, exc)
+                self._decode_failed.emit(ks[0], str(exc))
+        finally:
+            for k in ks:
+                self._images_ready.emit(generation, k)
+
+    def _on_images_ready(self, generation: int, k: int) -> None:
+        if generation != self._generation:
+            return
         self._pending.discard(k)
-        if self.model is not None and self.model.frame == k and self.frames.cached(k):
+        if self.model.frame == k and self.frames is not None and self.frames.cached(k):
             self._update_cameras(self.model.row, self.scene.data.frame(self.model.row))
 
     def _on_decode_failed(self, k: int, message: str) -> None:
-        self.statusBar().showMessage(f"frame {k}: {message}", 10000)
+        where = "" if k < 0 else f"frame {k}: "
+        self.statusBar().showMessage(f"{where}{message}", 10000)
 
     def _update_plots(self, row: int) -> None:
-        size = (max(200, self.plots_label.width()), max(120, self.plots_label.height()))
+        lab = self.plots_label
+        size = (max(200, lab.width()), max(120, lab.height()))
+        old = self._plots_row
         if self._plots is None or self._plots.size != size:
-            self._plots = AnglePlots(self.model.data, size)
-        self.plots_label.show_image(self._plots.image(row))
+            self._plots, old = AnglePlots(self.model.data, size), None
+        # the curves stay: repaint only where the cursor and the values were and are now
+        dirty = None
+        if old is not None:
+            dirty = self._plots.cursor_boxes(old) + self._plots.cursor_boxes(row)
+        lab.show_image(self._plots.image(row), dirty=dirty)
+        self._plots_row = row
+
+    def resizeEvent(self, ev: QtGui.QResizeEvent) -> None:  # noqa: N802 (Qt API)
+        super().resizeEvent(ev)
+        self._relayout.start()
+
+    def _on_resized(self) -> None:
+        """The window was resized: redraw the 2D panels at their new size."""
+        if self.model is None:
+            return
+        if self.frames is not None:
+            w = self._view_width()
+            cur = self.frames.max_width
+            if (w is None) != (cur is None) or (w and cur and not 0.8 * cur <= w <= cur):
+                # the views got bigger (blurry) or much smaller (memory): cache at the new size
+                self._stop_prefetch()
+                self.frames.set_max_width(w)
+                self._prefetched.clear()
+                if self._prefetch:
+                    self._thread = threading.Thread(
+                        target=self._run_prefetch,
+                        args=(self.frames, self.model.row),
+                        name="limbscope-prefetch",
+                        daemon=True,
+                    )
+                    self._thread.start()
+        g = self.scene.data.frame(self.model.row)
+        self._update_cameras(self.model.row, g)
+        self._update_plots(self.model.row)
 
     def _show_keys(self) -> None:
         QtWidgets.QMessageBox.information(self, "Keys", _KEYS_HELP)
@@ -491,11 +704,17 @@ class Workstation(QtWidgets.QMainWindow):
             if self._thread.is_alive():
                 self._thread.join(timeout=5)
             self._thread = None
+        if self.frames is not None:
+            self.frames.resume()
 
     def closeEvent(self, ev: QtGui.QCloseEvent) -> None:  # noqa: N802 (Qt API)
         self._timer.stop()
+        self._relayout.stop()
+        self._generation += 1
         self._pool.shutdown(wait=True, cancel_futures=True)
         self._stop_prefetch()
+        if self.frames is not None:
+            self.frames.close()
         if self.model is not None:
             self.model.disconnect(self._on_row)
         self.plotter.close()

@@ -116,7 +116,7 @@ def _child(session: Path, changes: int) -> None:
 
     n = model.n_rows
     cold = [change(int(r), views=True) for r in rng.integers(0, n, size=min(10, changes))]
-    win._thread.join()  # prefetch done: every camera frame in memory
+    win.wait_prefetched()  # prefetch done: the camera frames are in memory
     c0 = time.process_time()
     steps = [change((model.row + 1) % n)[0] for _ in range(changes)]
     jumps = [change(int(r))[0] for r in rng.integers(0, n, size=changes)]

@@ -153,38 +153,55 @@ def _draw_observation(img: NDArray, obs: Any, th: int, scale: NDArray) -> None:
             _polyline(img, pts, col, 1)
 
 
+def _project_all(proj: Any, parts: Mapping[str, NDArray]) -> dict[str, NDArray]:
+    """Project every named point set with one ``proj`` call (one per set is slow)."""
+    keys = list(parts)
+    arrays = [np.asarray(parts[k], dtype=np.float64).reshape(-1, 3) for k in keys]
+    if not arrays:
+        return {}
+    px = proj(np.vstack(arrays))
+    out, i = {}, 0
+    for k, a in zip(keys, arrays, strict=True):
+        out[k] = px[i : i + len(a)]
+        i += len(a)
+    return out
+
+
 def _draw_geometry(
     img: NDArray, proj: Any, g: FrameGeometry, th: int, n: int, *, truth: bool = False
 ) -> NDArray | None:
     """Reproject bones, rings and centres of ``g``; returns the wrist centre's pixel."""
-    if truth:
-        for bone, (p, d, _) in BONES.items():
-            if g.bone_ok(bone):
-                _polyline(img, proj(np.vstack([g.ends[p], g.ends[d]])), _bgr(TRUTH_COLOUR), th)
-        for j in JOINTS:
-            _marker(
-                img,
-                proj(g.centres[j])[0],
-                _bgr(TRUTH_COLOUR),
-                5 * th,
-                th,
-                cv2.MARKER_TILTED_CROSS,
-            )
-        return None
+    parts: dict[str, NDArray] = {}
     for bone, (p, d, _) in BONES.items():
         if g.bone_ok(bone):
-            seg = proj(np.vstack([g.ends[p], g.ends[d]]))
-            _polyline(img, seg, (40, 40, 40), th + 3)  # dark outline: reads on skin and walls
-            _polyline(img, seg, _bgr(BONE_COLOUR), th + 1)
+            parts[f"bone_{bone}"] = np.vstack([g.ends[p], g.ends[d]])
     for j in JOINTS:
-        e = g.ellipses[j]
-        col = _bgr(JOINT_COLOURS[j])
+        e = None if truth else g.ellipses[j]
         if e is not None:
-            _polyline(img, proj(_ring_world(e, n)), col, th, closed=True)
-            ends = np.vstack([e["centre"] - e["a"] * e["major"], e["centre"] + e["a"] * e["major"]])
-            _polyline(img, proj(ends), col, max(1, th - 1))
-        _marker(img, proj(g.centres[j])[0], col, 5 * th, th)
-    return proj(g.centres["wrist"])[0]
+            parts[f"ring_{j}"] = _ring_world(e, n)
+            parts[f"axis_{j}"] = np.vstack(
+                [e["centre"] - e["a"] * e["major"], e["centre"] + e["a"] * e["major"]]
+            )
+        parts[f"centre_{j}"] = g.centres[j]
+    px = _project_all(proj, parts)
+    bones = [px[f"bone_{b}"] for b in BONES if f"bone_{b}" in px]
+    if truth:
+        for seg in bones:
+            _polyline(img, seg, _bgr(TRUTH_COLOUR), th)
+        for j in JOINTS:
+            _marker(img, px[f"centre_{j}"][0], _bgr(TRUTH_COLOUR), 5 * th, th,
+                    cv2.MARKER_TILTED_CROSS)
+        return None
+    for seg in bones:
+        _polyline(img, seg, (40, 40, 40), th + 3)  # dark outline: reads on skin and walls
+        _polyline(img, seg, _bgr(BONE_COLOUR), th + 1)
+    for j in JOINTS:
+        col = _bgr(JOINT_COLOURS[j])
+        if f"ring_{j}" in px:
+            _polyline(img, px[f"ring_{j}"], col, th, closed=True)
+            _polyline(img, px[f"axis_{j}"], col, max(1, th - 1))
+        _marker(img, px[f"centre_{j}"][0], col, 5 * th, th)
+    return px["centre_wrist"][0]
 
 
 def draw_overlays(

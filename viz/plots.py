@@ -168,6 +168,22 @@ class AnglePlots:
         )
         return img
 
+    def cursor_boxes(self, row: int) -> list[tuple[int, int, int, int]]:
+        """Pixel boxes ``(x0, y0, x1, y1)`` (inclusive) ``image(row)`` draws over the curves.
+
+        The cursor line of every plot and the space its value is written in:
+        a window that shows ``image(row)`` after ``image(old)`` only needs to
+        repaint these boxes of both rows.
+        """
+        t = float(self.data.time_s[row])
+        (tw, th), base = cv2.getTextSize("+888.8", FONT, self.scale, 1)
+        out = []
+        for x0, y0, x1, y1 in self._boxes.values():
+            x = int(round(float(self.x_of_time(t, (x0, y0, x1, y1)))))
+            out.append((x - 2, y0 - 1, x + 2, y1 + 1))
+            out.append((x1 - tw - 3, y0 - 5 - th - 3, x1 + 2, y0 - 5 + base + 2))
+        return out
+
     def image(self, row: int) -> NDArray:
         """``(H, W, 3)`` BGR plots with the cursor and current values at ``row``."""
         img = self._background.copy()
