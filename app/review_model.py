@@ -9,6 +9,7 @@ window, the off-screen screenshot and the tests all drive the same object.
 from __future__ import annotations
 
 import logging
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -61,6 +62,28 @@ class ReviewModel:
     row: int = 0
     playing: bool = False
     _listeners: list[Callable[[int], None]] = field(default_factory=list, repr=False)
+    _warming: threading.Thread | None = field(default=None, repr=False)
+
+    # --------------------------------------------------------------- videos
+    def warm_videos(self) -> None:
+        """Start counting the camera videos' frames in the background (see ``wait_videos``).
+
+        ``core.session.sync_plan`` counts every stream by decoding it once (about
+        a second of CPU for four 250-frame videos); started here, the counting
+        runs on other cores while the window's libraries are still importing.
+        """
+        if self._warming is None:
+            from limbscope.viz.frame_source import warm_frame_counts
+
+            self._warming = threading.Thread(
+                target=warm_frame_counts, args=(self.session,), name="limbscope-warm", daemon=True
+            )
+            self._warming.start()
+
+    def wait_videos(self) -> None:
+        """Wait for ``warm_videos`` to finish (no-op when it was not started)."""
+        if self._warming is not None:
+            self._warming.join()
 
     # ------------------------------------------------------------ listeners
     def connect(self, callback: Callable[[int], None]) -> None:
@@ -123,6 +146,8 @@ def open_review(
     session_path: str | Path,
     results_dir: str | Path | None = None,
     calibration: str | Path | None = None,
+    *,
+    warm_videos: bool = False,
 ) -> ReviewModel:
     """Load a session, its results and any phantom ground truth.
 
@@ -134,6 +159,9 @@ def open_review(
         Results folder; default ``SESSION/results``.
     calibration : path-like, optional
         Calibration to use instead of the session's.
+    warm_videos : bool
+        Start counting the videos' frames in the background now
+        (``ReviewModel.warm_videos``; for the workstation, which needs them).
 
     Raises
     ------
@@ -156,6 +184,9 @@ def open_review(
     if gt.is_file():
         truth = ReviewData.from_ground_truth(gt, side=data.side)
         log.info("phantom ground truth: %s", gt)
-    return ReviewModel(
+    model = ReviewModel(
         session=session, results_dir=rdir, data=data, rig=session_rig(session), truth=truth
     )
+    if warm_videos:
+        model.warm_videos()
+    return model

@@ -37,7 +37,7 @@ except ImportError as exc:  # the optional extra is missing
     ) from None
 
 from limbscope.app.review_model import ReviewModel, open_review
-from limbscope.viz.frame_source import FrameSource, warm_frame_counts
+from limbscope.viz.frame_source import FrameSource
 from limbscope.viz.overlays import OverlayStyle, blank_view, draw_overlays
 from limbscope.viz.plots import AnglePlots
 from limbscope.viz.review_data import ANGLE_COLUMNS, BONES, JOINTS
@@ -372,7 +372,7 @@ class Workstation(QtWidgets.QMainWindow):
         )
         self.frames = None
         self._prefetched.clear()
-        self._pool.submit(self._open_frames, self._generation, model.session)
+        self._pool.submit(self._open_frames, self._generation, model)
         for lab in self.camera_labels.values():
             lab.deleteLater()
         self.camera_labels = {}
@@ -393,11 +393,12 @@ class Workstation(QtWidgets.QMainWindow):
         self._timer.setInterval(max(10, int(1000 / fps)))
         QtCore.QTimer.singleShot(0, lambda: self._on_row(model.row))
 
-    def _open_frames(self, generation: int, session: Any) -> None:
+    def _open_frames(self, generation: int, model: ReviewModel) -> None:
         """Worker thread: open the session's videos (sync plan, readers) for ``set_model``."""
         try:
-            warm_frame_counts(session)
-            frames = FrameSource(session)
+            model.warm_videos()  # counts the streams in parallel, unless open_review began it
+            model.wait_videos()
+            frames = FrameSource(model.session)
         except Exception as exc:  # reported in the window, not lost in the thread
             log.error("opening the camera videos failed: %s", exc)
             self._decode_failed.emit(-1, f"cannot open the camera videos: {exc}")
@@ -669,7 +670,7 @@ class Workstation(QtWidgets.QMainWindow):
     def open_session(self, path: str | Path, results: str | Path | None = None) -> bool:
         """Load another session (errors go to a message box); True on success."""
         try:
-            model = open_review(path, results)
+            model = open_review(path, results, warm_videos=True)
         except LimbscopeError as exc:
             QtWidgets.QMessageBox.warning(self, "Cannot open session", str(exc))
             return False

@@ -81,16 +81,21 @@ def _exact_results(root: Path, frames: int) -> None:
 
 
 def _child(session: Path, changes: int) -> None:
-    """Runs in a fresh process: open the window, time the first frame and frame changes."""
+    """Runs in a fresh process: open the window, time the first frame and frame changes.
+
+    In the order of ``limbscope view`` (``app.commands.view.run``): the session
+    and results are loaded first, then the window's libraries are imported.
+    """
     import numpy as np
     from limbscope.app.review_model import open_review
+
+    model = open_review(session, warm_videos=True)
+    t_open = time.perf_counter() - T_START
     from limbscope.app.workstation import Workstation
     from PySide6 import QtWidgets
 
     t_imports = time.perf_counter() - T_START
     app = QtWidgets.QApplication(["limbscope-bench"])
-    model = open_review(session)
-    t_open = time.perf_counter() - T_START
     win = Workstation(model)
     win.resize(1600, 950)
     win.show()
@@ -206,7 +211,8 @@ def main() -> int:
     print(f"session: {session}  ({r['rows']} frames, {r['cameras']} cameras; results: {source})")
     print(
         f"launch -> first frame shown : {r['first']:.2f} s   (target <= 3 s; "
-        f"imports {r['imports']:.2f} s, session+results loaded at {r['open']:.2f} s; "
+        f"session+results loaded at {r['open']:.2f} s, window imports done at "
+        f"{r['imports']:.2f} s; "
         f"child wall incl. exit {wall:.2f} s)"
     )
     print(f"jump before prefetch, shown : {_ms(r['cold'])}   (camera views say 'decoding')")

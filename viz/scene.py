@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from limbscope.viz._vtk import pv, vtk
+import pyvista as pv
 from limbscope.viz.review_data import (
     BONE_COLOUR,
     BONES,
@@ -37,6 +37,10 @@ from limbscope.viz.review_data import (
     gap_reason,
 )
 from numpy.typing import NDArray
+
+# The two VTK classes used here, from their module: ``import vtk`` (what ``viz._vtk`` does)
+# loads every VTK module, about 0.4 s more at the workstation's launch.
+from vtkmodules.vtkRenderingCore import vtkBillboardTextActor3D, vtkTextActor
 
 __all__ = ["SceneStyle", "ReviewScene", "bone_mesh", "ring_points", "frustum_lines"]
 
@@ -316,8 +320,8 @@ class ReviewScene:
         name: str,
         *,
         top: bool,
-    ) -> vtk.vtkTextActor:
-        act = vtk.vtkTextActor()
+    ) -> vtkTextActor:
+        act = vtkTextActor()
         act.GetPositionCoordinate().SetCoordinateSystemToNormalizedViewport()
         act.SetPosition(*pos)
         prop = act.GetTextProperty()
@@ -334,9 +338,9 @@ class ReviewScene:
         name: str,
         size: int = 14,
         colour: tuple[float, ...] = (0.15, 0.15, 0.2),
-    ) -> vtk.vtkBillboardTextActor3D:
+    ) -> vtkBillboardTextActor3D:
         """A camera-facing text label at a world point (cheap, unlike point-label mappers)."""
-        act = vtk.vtkBillboardTextActor3D()
+        act = vtkBillboardTextActor3D()
         act.SetPosition(*np.asarray(point, dtype=float))
         act.SetInput(text)
         act.GetTextProperty().SetFontSize(size)

@@ -77,7 +77,10 @@ def run(args: argparse.Namespace) -> int:
         raise LimbscopeError("--screenshot must name a .png file", args.screenshot)
     if args.screenshot is not None and not args.screenshot.parent.is_dir():
         raise LimbscopeError("--screenshot folder does not exist", args.screenshot.parent)
-    model = open_review(args.session, args.results, args.calibration)
+    # the window needs every video's frame count: counting starts now, beside the Qt imports
+    model = open_review(
+        args.session, args.results, args.calibration, warm_videos=args.screenshot is None
+    )
     if args.frame is not None:
         try:
             model.jump_to_frame(args.frame)

@@ -374,3 +374,56 @@ def test_view_without_gui_extra_names_the_install(session, monkeypatch, capsys):
     monkeypatch.setitem(sys.modules, "PySide6", None)  # import PySide6 -> ImportError
     assert main(["view", str(session)]) == 2
     assert "pip install 'limbscope[gui]'" in capsys.readouterr().err
+
+
+def _screen_pixels(app, widget) -> np.ndarray:
+    """What the X server shows of ``widget`` (RGB), not a fresh paint of it like ``grab``."""
+    from PySide6 import QtGui
+
+    img = app.primaryScreen().grabWindow(0).toImage()
+    img = img.convertToFormat(QtGui.QImage.Format.Format_RGB888)
+    rows = np.frombuffer(img.constBits(), np.uint8).reshape(img.height(), img.bytesPerLine())
+    screen = rows[:, : 3 * img.width()].reshape(img.height(), img.width(), 3)
+    p = widget.mapToGlobal(widget.rect().topLeft())
+    return screen[p.y() : p.y() + widget.height(), p.x() : p.x() + widget.width()].copy()
+
+
+@pytest.mark.gui
+@pytest.mark.skipif(GUI_SKIP is not None, reason=GUI_SKIP or "")
+def test_workstation_partial_repaints_leave_no_trails(qtbot, session):
+    """Plots repaint only around the cursor: after many steps the screen equals a full paint."""
+    from limbscope.app.review_model import open_review
+    from limbscope.app.workstation import Workstation
+    from PySide6 import QtWidgets
+
+    app = QtWidgets.QApplication.instance()
+    model = open_review(session, warm_videos=True)
+    win = Workstation(model, prefetch=False)
+    qtbot.addWidget(win)
+    win.resize(760, 540)  # inside the Xvfb screen (pytest-xvfb: 800 x 600)
+    win.move(0, 0)
+    win.show()
+    qtbot.waitExposed(win)
+    try:
+        qtbot.waitUntil(lambda: win.views_shown >= 1, timeout=10000)
+        for row in [*range(1, N_FRAMES), 3, N_FRAMES - 1, 0, 7]:
+            model.set_row(row)
+            qtbot.wait(5)
+        qtbot.waitUntil(lambda: win.frames.cached(model.frame), timeout=10000)
+        qtbot.wait(100)
+        lab = win.plots_label
+        shown = _screen_pixels(app, lab)
+        expected = win._plots.image(model.row)[..., ::-1]  # the plots of the current row
+        assert shown.shape == expected.shape
+        # equal up to the screen's colour depth (pytest-xvfb: 16 bits, 5-6 bits a channel); a
+        # cursor line left behind, or values of another frame, differ by far more
+        assert np.abs(shown.astype(int) - expected).max() <= 8
+        # the camera views show the current frame's image, fitted and centred in the view
+        cam = win.camera_labels["cam0"]
+        img = cam._img[..., ::-1]
+        oy, ox = (cam.height() - img.shape[0]) // 2, (cam.width() - img.shape[1]) // 2
+        view = _screen_pixels(app, cam)[oy : oy + img.shape[0], ox : ox + img.shape[1]]
+        assert np.abs(view.astype(int) - img).max() <= 8
+        assert win.jump_box.value() == model.frame == 7
+    finally:
+        win.close()
