@@ -93,6 +93,9 @@ MIN_BEND_DEG = 15.0
 #: Smallest bend at which ``upper x fore`` gives the hinge axis: their
 #: direction errors grow as 1 / sin(bend) in the cross product.
 HINGE_MIN_BEND_DEG = 30.0
+#: Bent-arm frames whose segment lengths must be known before straight-arm
+#: elbows are placed at those lengths instead of the 2D length ratio.
+BENT_LENGTHS_MIN = 5
 #: The axes' intersection may move the elbow at most this far (metres, about
 #: the elbow's diameter) from its silhouette estimate.
 MAX_ELBOW_SHIFT_M = 0.08
@@ -257,6 +260,12 @@ class FrameFusion:
             "upper": deque(maxlen=LENGTH_MEMORY),
             "fore": deque(maxlen=LENGTH_MEMORY),
         }
+        # segment lengths of frames whose elbow the limb axes' crossing placed (a bent arm)
+        self.bent_lengths: dict[str, deque] = {
+            "upper": deque(maxlen=LENGTH_MEMORY),
+            "fore": deque(maxlen=LENGTH_MEMORY),
+        }
+        self._bent_now = False
         self._label_disagreement = 0
         self._end_tracks: tuple[deque, deque] = (deque(maxlen=END_TRACK_FRAMES),
                                                  deque(maxlen=END_TRACK_FRAMES))
@@ -357,6 +366,8 @@ class FrameFusion:
            measured the same way in every view.
         """
         self._relabel_ends(points)
+        self._bent_now = False
+        self._drop_length_ratio_elbows(observations, points)
         rec = self._run(points, passes=1)  # centres, views and outliers; the final run refines
         before = {j: dict(v) for j, v in points.items()}
         centres = {}
@@ -717,6 +728,7 @@ class FrameFusion:
             return ellipses
         e_new, bend = closest_point_between(upper, fore)
         bent = bend >= MIN_BEND_DEG and np.linalg.norm(e_new - E.centre) <= MAX_ELBOW_SHIFT_M
+        self._bent_now = bool(bent)
         if not bent:
             e_new = 0.5 * (upper.project(E.centre) + fore.project(E.centre))
         s_new = None if S is None else upper.project(S.centre)
@@ -732,6 +744,41 @@ class FrameFusion:
         normal_e = (s_new - w_new) if (S is not None and W is not None) else E.normal
         out["elbow"] = _moved(E, e_new, normal_e, major=hinge)
         return out
+
+    def _segment_lengths(self) -> tuple[float | None, float | None]:
+        """Running upper-arm and forearm lengths (centre to centre, metres).
+
+        Those of bent-arm frames once :data:`BENT_LENGTHS_MIN` exist (their elbow
+        is where the limb axes cross, a measurement), else of every frame.
+        """
+        src = self.bent_lengths if self._bent_lengths_known() else self.lengths
+        return tuple(  # type: ignore[return-value]
+            float(np.median(src[k])) if src[k] else None for k in ("upper", "fore")
+        )
+
+    def _bent_lengths_known(self) -> bool:
+        return min(len(v) for v in self.bent_lengths.values()) >= BENT_LENGTHS_MIN
+
+    def _drop_length_ratio_elbows(
+        self,
+        observations: Mapping[str, ViewObservation],
+        points: dict[str, dict[str, NDArray | None]],
+    ) -> None:
+        """Forget 2D elbows placed by a fixed length ratio once 3D lengths are known.
+
+        A straight arm has no elbow corner; the 2D stage then puts the elbow at
+        ``elbow_length_ratio`` of the medial line, a population constant that
+        misses a given patient's elbow by centimetres along the limb (and moves
+        with the medial line's ends).  Once this session's own upper-arm and
+        forearm lengths are known from bent-arm frames, the elbow is instead
+        predicted at those lengths from the shoulder and wrist
+        (:meth:`_predict`) and re-measured on the silhouette there.
+        """
+        if not self._bent_lengths_known():
+            return
+        for name, obs in observations.items():
+            if obs.source.get("elbow") == "length-ratio" and name in points["elbow"]:
+                points["elbow"][name] = None
 
     def _remeasure(
         self,
@@ -767,8 +814,7 @@ class FrameFusion:
         """
         prev = self.previous.get(joint)
         upper, fore = axes
-        lu = float(np.median(self.lengths["upper"])) if self.lengths["upper"] else None
-        lf = float(np.median(self.lengths["fore"])) if self.lengths["fore"] else None
+        lu, lf = self._segment_lengths()
         S, E, W = (known.get(j) for j in JOINTS)
         if joint == "elbow":
             if S is not None and W is not None and lu and lf and prev is not None:
@@ -804,6 +850,9 @@ class FrameFusion:
             self.lengths["upper"].append(float(np.linalg.norm(E.centre - S.centre)))
         if E is not None and W is not None:
             self.lengths["fore"].append(float(np.linalg.norm(W.centre - E.centre)))
+        if self._bent_now and S is not None and E is not None and W is not None:
+            self.bent_lengths["upper"].append(float(np.linalg.norm(E.centre - S.centre)))
+            self.bent_lengths["fore"].append(float(np.linalg.norm(W.centre - E.centre)))
         for j in frame_joints:
             self.last_seen[j] = frame
 
