@@ -1,6 +1,7 @@
 """Calibration benchmark: prints the figures of issue 4 (no thresholds; tests check those).
 
     .venv/bin/python benchmarks/calibration.py [--no-phantom] [--wand-frames N]
+        [--seeds S ...] [--session-dir DIR]
 
 1. intrinsics on real data: OpenCV's ``left*.jpg`` against its published
    ``left_intrinsics.yml``; the Pose2Sim lab's four cameras against the lab's
@@ -30,7 +31,12 @@ DATA = (ROOT / ".." / "shared" / "data").resolve()
 
 def intrinsics() -> None:
     from limbscope.calib.boards import parse_board
-    from limbscope.calib.intrinsics import IntrinsicsOptions, calibrate_intrinsics
+    from limbscope.calib.intrinsics import (
+        IntrinsicsOptions,
+        calibrate_intrinsics,
+        calibrate_views,
+        detect_views,
+    )
 
     print("== intrinsics, OpenCV left*.jpg (published fx = fy 535.916, cx 342.283, cy 235.571, "
           "RMS 0.393)")
@@ -44,10 +50,21 @@ def intrinsics() -> None:
         r = calibrate_intrinsics("left", board, images=DATA / "opencv-chessboard", options=opts,
                                  subpix_window=win)
         K = r.camera.K
-        print(f"  {label}: fx {K[0, 0]:.3f} ({K[0, 0] - 535.916:+.3f})  cx {K[0, 2]:.3f} "
-              f"({K[0, 2] - 342.283:+.3f})  cy {K[1, 2]:.3f} ({K[1, 2] - 235.571:+.3f})  "
-              f"RMS {r.rms_px:.3f} px  views {len(r.per_view_rms)}  "
-              f"{time.perf_counter() - t:.1f} s")
+        sd = r.std_px or {}
+        worst = max(r.per_view_rms.items(), key=lambda kv: kv[1])
+        print(f"  {label}: fx {K[0, 0]:.3f} ({K[0, 0] - 535.916:+.3f}, sd {sd.get('fx', 0):.2f})  "
+              f"cx {K[0, 2]:.3f} ({K[0, 2] - 342.283:+.3f}, sd {sd.get('cx', 0):.2f})  "
+              f"cy {K[1, 2]:.3f} ({K[1, 2] - 235.571:+.3f}, sd {sd.get('cy', 0):.2f})  "
+              f"RMS {r.rms_px:.3f} px  views {len(r.per_view_rms)}  worst view {worst[0]} "
+              f"{worst[1]:.2f} px  {time.perf_counter() - t:.1f} s")
+    views, total, size = detect_views(board, DATA / "opencv-chessboard", subpix_window=11)
+    for drop in [("left02.jpg",), ("left02.jpg", "left13.jpg")]:
+        r = calibrate_views("left", [v for v in views if v.source not in drop], size, total,
+                            IntrinsicsOptions(flags=("fix_aspect_ratio",), outlier_floor_px=1e9))
+        K = r.camera.K
+        print(f"  11 px window without {' and '.join(drop)} (the tilted views that window "
+              f"corrupts): fx {K[0, 0]:.3f} ({K[0, 0] - 535.916:+.3f}, sd {r.std_px['fx']:.2f})"
+              f"  cx {K[0, 2]:.3f}  cy {K[1, 2]:.3f}  RMS {r.rms_px:.3f} px")
     print("== intrinsics, Pose2Sim lab (4x7 corners, 60 mm) vs Qualisys Calib.qca.txt")
     text = (DATA / "pose2sim-lab" / "Calib.qca.txt").read_text()
     qtm = {m[1]: float(m[2]) / 64 for m in re.finditer(
@@ -144,7 +161,7 @@ def wand_synthetic() -> None:
         _wand_figures(f"{n} cameras", res.rig, rig, res, time.perf_counter() - t)
 
 
-def wand_phantom(frames: int) -> None:
+def wand_phantom(frames: int, seeds: list[int], keep: Path | None) -> None:
     from limbscope.calib.wand import calibrate_wand
     from limbscope.calib.workflow import open_session, wand_from_session
     from limbscope.core.calibration import load_calibration
@@ -154,10 +171,11 @@ def wand_phantom(frames: int) -> None:
     print(f"== wand extrinsics, rendered phantom wand sessions ({frames} frames, 640x480, "
           f"noise, MJPG)")
     with tempfile.TemporaryDirectory() as tmp:
-        for layout in ("ring3", "thesis"):
+        for seed, layout in [(sd, lay) for sd in seeds for lay in ("ring3", "thesis")]:
             t = time.perf_counter()
-            session = make_phantom_session(Path(tmp) / layout, "wand", frames, seed=1,
-                                           layout=layout)
+            session = (keep or Path(tmp)) / f"{layout}-{frames}-s{seed}"
+            if not (session / "session.toml").is_file():  # --session-dir: render once
+                make_phantom_session(session, "wand", frames, seed=seed, layout=layout)
             render = time.perf_counter() - t
             truth = load_calibration(session / "calibration.toml")
             intr = [Camera(c.name, c.image_size, c.K, c.dist) for c in truth]
@@ -165,14 +183,20 @@ def wand_phantom(frames: int) -> None:
             s, rig = open_session(session, truth)
             ends = wand_from_session(s)
             res = calibrate_wand(intr, truth.reference, ends, 0.5)
-            _wand_figures(f"{layout} ({len(truth)} cameras, render {render:.0f} s)", res.rig,
-                          truth, res, time.perf_counter() - t)
+            _wand_figures(f"{layout} seed {seed} ({len(truth)} cameras, render {render:.0f} s)",
+                          res.rig, truth, res, time.perf_counter() - t)
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--no-phantom", action="store_true", help="skip the rendered sessions")
-    parser.add_argument("--wand-frames", type=int, default=200)
+    parser.add_argument("--wand-frames", type=int, default=200,
+                        help="frames per rendered wand session (default 200)")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[1],
+                        help="phantom seeds (wand path, noise), one session per seed and layout")
+    parser.add_argument("--session-dir", type=Path, default=None,
+                        help="keep the rendered sessions here and reuse them on later runs "
+                             "(default: a temporary folder, rendered every run)")
     args = parser.parse_args(argv)
     if not DATA.is_dir():
         print(f"shared data folder not found: {DATA}", file=sys.stderr)
@@ -181,7 +205,7 @@ def main(argv: list[str] | None = None) -> int:
     caliscope()
     wand_synthetic()
     if not args.no_phantom:
-        wand_phantom(args.wand_frames)
+        wand_phantom(args.wand_frames, args.seeds, args.session_dir)
     return 0
 
 

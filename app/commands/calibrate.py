@@ -76,7 +76,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--max-rms-px", type=float, default=1.0, help="flag cameras worse than this")
     p.add_argument("--every", type=int, default=1, help="use every N-th frame set")
     p.add_argument("--strict", action="store_true",
-                   help="exit with status 3 when a camera is flagged (for scripts)")
+                   help="treat a flagged camera as bad input: exit with status 2 and a "
+                        "one-line error naming the calibration file and the flagged cameras "
+                        "(for scripts; without it a flag is a warning and the status is 0)")
     p.set_defaults(_step=_check)
 
 
@@ -159,7 +161,10 @@ def _check(args: argparse.Namespace) -> int:
                            every=args.every)
     print(report.text())
     if not report.ok:
-        print(f"limbscope calibrate check: WARNING: {args.calibration} fails the "
-              f"{args.max_rms_px:g} px check", file=sys.stderr)
-        return 3 if args.strict else 0
+        bad = ", ".join(f"{c.name} ({c.rms_px:.2f} px)" for c in report.cameras if c.flagged)
+        if args.strict:  # FORMATS.md section 5: bad input -> exit 2, one line naming the file
+            raise CalibrationError(f"fails the {args.max_rms_px:g} px check: {bad} reproject "
+                                   f"worse; recalibrate", args.calibration)
+        print(f"limbscope calibrate check: WARNING: {args.calibration}: fails the "
+              f"{args.max_rms_px:g} px check: {bad}", file=sys.stderr)
     return 0

@@ -90,7 +90,10 @@ def test_cli_check_flags_a_bad_camera(wand: dict, tmp_path: Path,
     captured = capsys.readouterr()
     assert "CALIBRATION FAILS THE CHECK" in captured.out and "cam2" in captured.out
     assert "WARNING" in captured.err
-    assert main([*args, "--strict"]) == 3
+    assert main([*args, "--strict"]) == 2  # FORMATS.md section 5: 0, 1 or 2 only
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert str(bad) in err[0] and "cam2" in err[0] and "fails the 1 px check" in err[0]
 
 
 def test_cli_extrinsics_camera_missing_from_intrinsics(wand: dict, tmp_path: Path,
