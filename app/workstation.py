@@ -117,14 +117,15 @@ class _ImageView(QtWidgets.QWidget):
             The only pixels that differ from the image shown before (same
             size): just these are repainted.
         """
+        src = img.shape[:2]
         img = np.ascontiguousarray(self.fit(img))
         h, w = img.shape[:2]
-        same = self._img is not None and self._img.shape == img.shape
+        same = self._img is not None and self._img.shape == img.shape and src == (h, w)
         self._img = img
         self._qimg = QtGui.QImage(img.data, w, h, 3 * w, QtGui.QImage.Format.Format_BGR888)
-        self._shape = source_shape or (h, w)
+        self._shape = source_shape or src
         self._note = ""
-        if dirty is not None and same:
+        if dirty is not None and same:  # dirty boxes are in the (unscaled) image's pixels
             ox, oy = self._origin()
             for x0, y0, x1, y1 in dirty:
                 self.update(ox + x0, oy + y0, x1 - x0 + 1, y1 - y0 + 1)

@@ -424,6 +424,16 @@ def test_workstation_partial_repaints_leave_no_trails(qtbot, session):
         oy, ox = (cam.height() - img.shape[0]) // 2, (cam.width() - img.shape[1]) // 2
         view = _screen_pixels(app, cam)[oy : oy + img.shape[0], ox : ox + img.shape[1]]
         assert np.abs(view.astype(int) - img).max() <= 8
-        assert win.jump_box.value() == model.frame == 7
+        # a click on a plot jumps to the time under it (image pixels = widget pixels here)
+        from PySide6 import QtCore
+
+        x0, y0, x1, y1 = next(iter(win._plots._boxes.values()))
+        x = int(round(float(win._plots.x_of_time(model.data.time_s[3], (x0, y0, x1, y1)))))
+        ox, oy = (lab.width() - expected.shape[1]) // 2, (lab.height() - expected.shape[0]) // 2
+        qtbot.mouseClick(
+            lab, QtCore.Qt.MouseButton.LeftButton, pos=QtCore.QPoint(x + ox, (y0 + y1) // 2 + oy)
+        )
+        assert model.row == 3
+        assert win.jump_box.value() == model.frame == 3
     finally:
         win.close()
