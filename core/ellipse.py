@@ -11,7 +11,9 @@
 * the *perspective ellipse* (thesis Fig. 4.22): the ellipse through the two
   contour points of the reference view and tangent to the epipolar lines of
   the other views' contour points, by non-linear least squares;
-* an ellipse from tangent lines alone, used by the multi-view method.
+* an ellipse from tangent lines alone, used by the multi-view method: a
+  closed-form dual-conic fit (:func:`fit_ellipse_dual`) refined by a small
+  Levenberg-Marquardt solver with an optional soft-L1 loss.
 
 A failure to fit is data: fits return an :class:`EllipseFit` whose
 ``ellipse`` is None and whose ``reason`` says why.
@@ -33,6 +35,7 @@ __all__ = [
     "ellipse_from_conic",
     "fit_ellipse",
     "fit_ellipse_constraints",
+    "fit_ellipse_dual",
     "fit_ellipse_to_tangents",
     "fit_perspective_ellipse",
     "point_residuals",
@@ -249,6 +252,22 @@ def _denormalise(e: Ellipse2D | None, mu: NDArray, s: float) -> Ellipse2D | None
     return Ellipse2D(e.centre * s + mu, e.a * s, e.b * s, e.phi)
 
 
+def _line_normaliser(lines: NDArray) -> tuple[NDArray, float]:
+    """Centre and scale for tangent lines: the point nearest all lines, their RMS distance.
+
+    For the tangents of an ellipse that point lies near its centre and the
+    distance is of the order of its axes (the feet of the lines nearest the
+    origin would spread with the distance from the origin instead).
+    """
+    n, c = lines[:, :2], lines[:, 2]
+    nn = n.T @ n
+    mid = np.linalg.solve(nn + 1e-12 * max(float(np.trace(nn)), 1e-300) * np.eye(2), -(n.T @ c))
+    scale = float(np.sqrt(np.mean((n @ mid + c) ** 2)))
+    if not np.isfinite(scale) or scale <= 1e-9 * max(float(np.linalg.norm(mid)), 1.0):
+        scale = 1.0  # all lines through one point: nothing to scale (the fit will say so)
+    return mid, scale
+
+
 def _lines_normalised(lines: NDArray, mu: NDArray, s: float) -> NDArray:
     """Express unit-normal lines in coordinates ``u = (x - mu) / s`` (still unit normal)."""
     return np.column_stack([lines[:, :2], (lines[:, :2] @ mu + lines[:, 2]) / s])
@@ -272,18 +291,66 @@ def fit_ellipse_to_tangents(lines: ArrayLike, *, init: Ellipse2D | None = None,
                                    loss=loss, f_scale=f_scale)
 
 
-def _dual_fit(lines: NDArray) -> Ellipse2D | None:
-    """Linear least squares on ``l^T C* l = 0`` (6 unknowns of the symmetric dual conic)."""
+def fit_ellipse_dual(lines: ArrayLike) -> EllipseFit:
+    """Closed-form ellipse tangent to five or more lines (the linear dual-conic fit).
+
+    Every tangent line ``l = (a, b, c)`` of a conic ``C`` satisfies
+    ``l^T C* l = 0`` with the dual conic ``C* ~ C^-1``: one linear equation in
+    the six entries of the symmetric ``C*``.  The lines are first expressed
+    in coordinates centred on the point nearest all of them and scaled by
+    their RMS distance from it (Hartley's normalisation for lines, which keeps
+    the design well conditioned at any image or metric scale and position);
+    the null vector of the
+    ``L x 6`` design (SVD) is ``C*``, and ``C = adj(C*)``.  Exact for exact
+    lines; with noise the algebraic least-squares solution, the start of
+    :func:`fit_ellipse_to_tangents`.
+
+    Parameters
+    ----------
+    lines : (L, 3) array
+        Lines ``(a, b, c)`` with ``a^2 + b^2 = 1``; NaN rows are ignored.
+
+    Returns
+    -------
+    EllipseFit
+        ``rms`` is the RMS of :func:`tangent_residuals`; None with a reason
+        for fewer than five lines, lines that do not determine a conic (all
+        through one point, or fewer than five distinct ones) and a dual conic
+        that is degenerate or not a real ellipse.
+    """
+    ln = np.asarray(lines, dtype=np.float64).reshape(-1, 3)
+    ln = ln[np.all(np.isfinite(ln), axis=1)]
+    if len(ln) < 5:
+        return EllipseFit(None, f"need >= 5 tangent lines for an ellipse, got {len(ln)}")
+    mu, s = _line_normaliser(ln)
+    e, why = _dual_fit(_lines_normalised(ln, mu, s))
+    e = _denormalise(e, mu, s)
+    if e is None:
+        return EllipseFit(None, why)
+    return EllipseFit(e, "", float(np.sqrt(np.mean(tangent_residuals(e, ln) ** 2))))
+
+
+def _dual_fit(lines: NDArray) -> tuple[Ellipse2D | None, str]:
+    """Linear least squares on ``l^T C* l = 0`` for lines in normalised coordinates.
+
+    Returns the ellipse, or None and why not.
+    """
     a, b, c = lines.T
     A = np.column_stack([a * a, 2 * a * b, b * b, 2 * a * c, 2 * b * c, c * c])
-    _, _, vt = np.linalg.svd(A)
+    _, sv, vt = np.linalg.svd(A)  # vt is 6 x 6: its last row spans the null space
+    if sv[4] <= 1e-10 * sv[0]:  # a second null vector: a family of conics fits
+        return None, ("the tangent lines do not determine a conic (fewer than 5 distinct "
+                      "lines, or all through one point)")
     p = vt[-1]
     Cs = np.array([[p[0], p[1], p[3]], [p[1], p[2], p[4]], [p[3], p[4], p[5]]])
-    try:
-        C = np.linalg.inv(Cs)
-    except np.linalg.LinAlgError:
-        return None
-    return ellipse_from_conic(C)
+    # C = adj(C*) (C* is defined up to scale, so the adjugate serves as its inverse)
+    C = np.array([np.cross(Cs[1], Cs[2]), np.cross(Cs[2], Cs[0]), np.cross(Cs[0], Cs[1])])
+    if abs(np.linalg.det(Cs)) <= 1e-12 * np.max(np.abs(Cs)) ** 3:
+        return None, "the dual conic is degenerate (the lines pass through one or two points)"
+    e = ellipse_from_conic(C)
+    if e is None:
+        return None, "the tangent lines fit a hyperbola or parabola, not an ellipse"
+    return e, ""
 
 
 # ---------------------------------------------------------- general LSQ fit
@@ -378,7 +445,7 @@ def _initial_guesses(points: NDArray, lines: NDArray, init: Ellipse2D | None,
     """
     guesses = [] if init is None else [init]
     if len(lines) >= 5:
-        dual = _dual_fit(lines)
+        dual = _dual_fit(lines)[0]
         if dual is not None and dual.a < 1e3:
             guesses.append(dual)
             if len(points) == 0 and not grid:
@@ -406,10 +473,108 @@ def _initial_guesses(points: NDArray, lines: NDArray, init: Ellipse2D | None,
     return guesses + [_unpack(g) for g in grid[best]]
 
 
+class _Solution:
+    """What :func:`_levenberg_marquardt` returns: parameters ``x`` and ``cost`` (as scipy)."""
+
+    __slots__ = ("x", "cost")
+
+    def __init__(self, x: NDArray, cost: float) -> None:
+        self.x, self.cost = x, cost
+
+
+_MAX_LOG_AXIS = 30.0  # axes within e^+-30 of the normalised data spread (~1)
+_MAX_LOG_RATIO = math.log(1e4)  # b/a >= 1e-4
+
+
+def _proper(p: NDArray) -> bool:
+    """Parameters of a proper ellipse: finite, bounded axes, not flat."""
+    return bool(np.all(np.isfinite(p)) and abs(p[2]) < _MAX_LOG_AXIS
+                and abs(p[3]) < _MAX_LOG_AXIS and abs(p[2] - p[3]) < _MAX_LOG_RATIO)
+
+
+def _robust_cost(r: NDArray, f_scale: float | None) -> float:
+    """``least_squares``' cost: ``0.5 sum r^2``, or its soft-L1 form with scale ``f_scale``."""
+    if f_scale is None:
+        return 0.5 * float(r @ r)
+    z = (r / f_scale) ** 2
+    return f_scale * f_scale * float(np.sum(np.sqrt(1.0 + z) - 1.0))
+
+
+def _levenberg_marquardt(evaluate, p0: NDArray, f_scale: float | None, max_nfev: int,
+                         tol: float) -> _Solution | None:
+    """Levenberg-Marquardt on the five ellipse parameters (the fits' inner loop).
+
+    Minimises the cost of ``scipy.optimize.least_squares`` with
+    ``loss="linear"`` (``f_scale`` None) or ``loss="soft_l1"``: for the soft-L1
+    loss ``rho(z) = 2 (sqrt(1 + z) - 1)``, ``z = (r / f_scale)^2``, the gradient
+    is weighted by ``rho'(z)`` and the Gauss-Newton Hessian by
+    ``rho'(z) + 2 z rho''(z)`` (Triggs et al. 2000, as ``least_squares`` scales
+    its Jacobian).  Normal equations 5 x 5 with Marquardt's diagonal damping;
+    a step is taken only when it lowers the cost.  Stops when the step, the
+    relative cost decrease or the scaled gradient falls below ``tol``, when
+    ``max_nfev`` evaluations are spent, or when the parameters leave the
+    proper ellipses (:func:`_proper`; the caller rejects such an optimum).
+    About 40 array operations an iteration: scipy's general trust-region
+    machinery took several times longer and dominated the 3D stage.
+
+    Parameters
+    ----------
+    evaluate : callable(p) -> (r, J)
+        Residuals and Jacobian.
+
+    Returns
+    -------
+    _Solution or None
+        None when the residuals are not finite at the start.
+    """
+    p = np.array(p0, dtype=np.float64)
+    r, J = evaluate(p)
+    nfev = 1
+    if not (np.all(np.isfinite(r)) and np.all(np.isfinite(J))):
+        return None
+    cost = _robust_cost(r, f_scale)
+    lam = 1e-3
+    while nfev < max_nfev:
+        if f_scale is None:
+            H, g = J.T @ J, J.T @ r
+        else:
+            w = 1.0 / (1.0 + (r / f_scale) ** 2)  # rho' + 2 z rho'' = rho'^3, rho' = sqrt(w)
+            wg = np.sqrt(w)
+            H, g = (J * (w * wg)[:, None]).T @ J, J.T @ (wg * r)
+        d = H.diagonal().copy()
+        np.maximum(d, 1e-12 * max(float(d.max()), 1e-300), out=d)
+        if float(np.max(np.abs(g) / np.sqrt(d))) <= tol * max(math.sqrt(2 * cost), 1e-300):
+            break  # the gradient vanishes relative to the residuals
+        while True:
+            try:
+                step = np.linalg.solve(H + np.diag(lam * d), -g)
+            except np.linalg.LinAlgError:
+                step = None
+            if step is not None and np.all(np.isfinite(step)):
+                p_new = p + step
+                r_new, J_new = evaluate(p_new)
+                nfev += 1
+                cost_new = _robust_cost(r_new, f_scale) if np.all(np.isfinite(r_new)) else np.inf
+                if cost_new <= cost:
+                    break
+                if nfev >= max_nfev:
+                    return _Solution(p, cost)
+            lam *= 10.0
+            if lam > 1e16:
+                return _Solution(p, cost)  # no step lowers the cost: a minimum
+        small_step = float(np.linalg.norm(step)) <= tol * (float(np.linalg.norm(p)) + tol)
+        small_gain = cost - cost_new <= tol * cost
+        p, r, J, cost = p_new, r_new, J_new, cost_new
+        lam = max(lam / 10.0, 1e-12)
+        if small_step or small_gain or cost == 0.0 or not _proper(p):
+            break  # converged, exact, or degenerating
+    return _Solution(p, cost)
+
+
 def _multistart(solve, starts: list[Ellipse2D]):
     """A coarse solve from every start (stopping at an exact fit), the two best refined."""
     if len(starts) == 1:
-        return solve(_pack(starts[0]), 200, 1e-12)
+        return solve(_pack(starts[0]), 200, 1e-10)
     coarse = []
     for g in starts:
         sol = solve(_pack(g), 15, 1e-8)
@@ -493,37 +658,47 @@ def fit_ellipse_constraints(
     memo: dict[bytes, tuple[NDArray, NDArray]] = {}
 
     def evaluate(p: NDArray) -> tuple[NDArray, NDArray]:
+        r, J = _residuals_jacobian(p, u, lu)
+        if w is not None:
+            r[len(u):] *= w
+            J[len(u):] *= w[:, None]
+        return r, J
+
+    def evaluate_once(p: NDArray) -> tuple[NDArray, NDArray]:
         key = p.tobytes()  # least_squares asks for f and J at the same point: compute once
         if key not in memo:
             memo.clear()
-            r, J = _residuals_jacobian(p, u, lu)
-            if w is not None:
-                r[len(u):] *= w
-                J[len(u):] *= w[:, None]
-            memo[key] = (r, J)
+            memo[key] = evaluate(p)
         return memo[key]
 
     def resid(p: NDArray) -> NDArray:
-        return evaluate(p)[0]
+        return evaluate_once(p)[0]
 
     def jac(p: NDArray) -> NDArray:
-        return evaluate(p)[1]
+        return evaluate_once(p)[1]
 
     method = "lm" if loss == "linear" else "trf"
 
     def solve(p0: NDArray, nfev: int, tol: float):
-        try:
-            sol = least_squares(resid, p0, jac=jac, method=method, loss=loss, f_scale=f_scale / s,
-                                x_scale="jac", xtol=tol, ftol=tol, gtol=tol, max_nfev=nfev)
-        except ValueError:
-            return None
+        if loss in ("linear", "soft_l1"):  # the fits' own small solver (same cost)
+            sol = _levenberg_marquardt(evaluate, p0, None if loss == "linear" else f_scale / s,
+                                       nfev, tol)
+            if sol is None:
+                return None
+        else:  # any other robust loss of least_squares
+            try:
+                sol = least_squares(resid, p0, jac=jac, method=method, loss=loss,
+                                    f_scale=f_scale / s, x_scale="jac", xtol=tol, ftol=tol,
+                                    gtol=tol, max_nfev=nfev)
+            except ValueError:
+                return None
         # an optimum with b/a < 1e-4 or axes beyond e^+-30 (data spread ~ 1) is degenerate
-        ok = (np.all(np.isfinite(sol.x)) and abs(sol.x[2]) < 30 and abs(sol.x[3]) < 30
-              and abs(sol.x[2] - sol.x[3]) < np.log(1e4))
-        return sol if ok else None
+        return sol if _proper(sol.x) else None
 
-    best = _multistart(solve, _initial_guesses(u, lu, guess0))
-    if best is None and len(pts) == 0:  # the dual-conic start failed: search the grid
+    starts = _initial_guesses(u, lu, guess0)
+    best = _multistart(solve, starts)
+    if best is None and len(pts) == 0 and len(starts) == 1:
+        # the dual-conic start alone failed: search the grid (once; a failed grid is final)
         best = _multistart(solve, _initial_guesses(u, lu, guess0, grid=True))
     if best is None:
         return EllipseFit(None, "no proper ellipse fits: the least-squares optimum "

@@ -48,6 +48,7 @@ Steps:
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Literal
@@ -59,7 +60,6 @@ from limbscope.core.camera import (
     Rig,
     epipolar_lines,
     fundamental_matrix,
-    triangulate,
     triangulate_robust,
 )
 from limbscope.core.ellipse import (
@@ -96,6 +96,7 @@ DEFAULT_OUTLIER_PX = 5.0
 JointPoints = Mapping[str, Mapping[str, "NDArray | None"]]
 Method = Literal["thesis", "multi"]
 
+_BIAS_TOL_M = 1e-6  # fixed-point tolerance of the midpoint bias correction (metres)
 _PE_SAMPLES = 8  # thesis: eight points on the perspective ellipse (Fig. 4.27)
 
 
@@ -288,21 +289,28 @@ def _tangent_lines_in_plane(
         ``(q_1, q_2, o_n, u_1, u_2, d_n)`` (in-plane and normal components),
         and the view's pixels per metre at ``centre``.
     """
-    basis = _plane_basis(normal)
-    lines, rays = [], []
+    if not cams:
+        return np.empty((0, 3)), np.empty((0, 7))
+    origins, dirs, focal = [], [], []
     for cam, p in zip(cams, pts, strict=True):
         o, d = cam.rays(p)
-        for di in d:
-            dp = di - (di @ normal) * normal  # in-plane component of the ray direction
-            if np.linalg.norm(dp) < 0.05:  # ray nearly along the limb axis: no constraint
-                continue
-            q = (o - centre) @ basis.T  # ray origin projected into plane coordinates
-            u = dp @ basis.T
-            nrm = np.array([-u[1], u[0]]) / np.linalg.norm(u)
-            lines.append([nrm[0], nrm[1], -nrm @ q])
-            px_per_m = 0.5 * (cam.K[0, 0] + cam.K[1, 1]) / np.linalg.norm(centre - o)
-            rays.append([q[0], q[1], (o - centre) @ normal, u[0], u[1], di @ normal, px_per_m])
-    return np.array(lines).reshape(-1, 3), np.array(rays).reshape(-1, 7)
+        origins.append(np.broadcast_to(o, d.shape))
+        dirs.append(d)
+        focal.append(np.full(len(d), 0.5 * (cam.K[0, 0] + cam.K[1, 1])))
+    o, d, f = np.vstack(origins), np.vstack(dirs), np.concatenate(focal)
+    basis = _plane_basis(normal)
+    d_n = d @ normal
+    dp = d - d_n[:, None] * normal  # in-plane component of the ray direction
+    keep = np.linalg.norm(dp, axis=1) >= 0.05  # a ray nearly along the limb: no constraint
+    o, d_n, dp, f = o[keep], d_n[keep], dp[keep], f[keep]
+    rel = o - centre
+    q = rel @ basis.T  # ray origin projected into plane coordinates
+    u = dp @ basis.T
+    nrm = np.column_stack([-u[:, 1], u[:, 0]]) / np.linalg.norm(u, axis=1)[:, None]
+    lines = np.column_stack([nrm, -np.sum(nrm * q, axis=1)])
+    px_per_m = f / np.linalg.norm(rel, axis=1)
+    rays = np.column_stack([q, rel @ normal, u, d_n, px_per_m])
+    return lines, rays
 
 
 def tangent_direction_condition(lines: NDArray) -> float:
@@ -362,6 +370,42 @@ def original_ellipse_multi(
     condition : float
         :func:`tangent_direction_condition` of the lines (shape reliability).
     """
+    key = _memo_key(cams, pts, centre, normal, robust_px)
+    hit = _MULTI_MEMO.get(key)
+    if hit is not None:
+        _MULTI_MEMO.move_to_end(key)
+        return hit[1]
+    out = _original_ellipse_multi(cams, pts, centre, normal, robust_px)
+    _MULTI_MEMO[key] = (tuple(cams), out)  # the cameras stay alive: their ids stay theirs
+    if len(_MULTI_MEMO) > _MULTI_MEMO_SIZE:
+        _MULTI_MEMO.popitem(last=False)
+    return out
+
+
+#: Results of recent :func:`original_ellipse_multi` calls by their exact inputs.  The
+#: fusion reconstructs a frame more than once (first pass, re-measured points, second
+#: pass); a joint whose points and plane did not change is not fitted again.
+_MULTI_MEMO: OrderedDict = OrderedDict()
+_MULTI_MEMO_SIZE = 32
+
+
+def _memo_key(cams, pts, centre, normal, robust_px) -> tuple:
+    return (
+        tuple(id(c) for c in cams),
+        b"".join(np.ascontiguousarray(p, dtype=np.float64).tobytes() for p in pts),
+        np.ascontiguousarray(centre, dtype=np.float64).tobytes(),
+        np.ascontiguousarray(normal, dtype=np.float64).tobytes(),
+        robust_px,
+    )
+
+
+def _original_ellipse_multi(
+    cams: Sequence[Camera],
+    pts: Sequence[NDArray],
+    centre: NDArray,
+    normal: NDArray,
+    robust_px: float | None,
+) -> tuple[JointEllipse | None, str, float]:
     lines, rays = _tangent_lines_in_plane(cams, pts, centre, normal)
     if len(lines) < 5:
         return (
@@ -374,12 +418,15 @@ def original_ellipse_multi(
     if fit.ellipse is None:
         return None, f"original ellipse: {fit.reason} (shape condition {cond:.0f})", cond
     first = _to_joint_ellipse(fit.ellipse, centre, normal)
-    est = first
+    est, last = first, 0.0
     for _ in range(3):  # fixed point: the bias of the section where it really is
         bias = _midpoint_bias(cams, est)
         if not np.isfinite(bias):
             break
         est = JointEllipse(first.centre - bias * normal, normal, first.major, first.a, first.b)
+        if abs(bias - last) < _BIAS_TOL_M:
+            break  # converged (it contracts by ~1e-3 per step: the next one moves < 1e-9 m)
+        last = bias
     return est, "", cond
 
 
@@ -486,15 +533,37 @@ def _midpoint_bias(cams: Sequence[Camera], e: JointEllipse) -> float:
     section along the axis (about 1 mm for a shoulder at 1.5-2 m).  Simulating
     the same views on the fitted cylinder predicts that offset, which is then
     removed; the axial position keeps the midpoints' noise behaviour.
+
+    All views at once: :func:`silhouette_points` per view, the midpoint in
+    undistorted normalized coordinates (what :func:`joint_centres` takes, so
+    the lens distortion cancels), the N-view DLT of :func:`triangulate`.
     """
-    mids = []
-    for cam in cams:
-        q = silhouette_points(e, cam.centre)
-        if q is None:
-            return float("nan")
-        mids.append(cam.distort_normalized(cam.normalized(cam.project(q)).mean(axis=0))[0])
-    X, _ = triangulate(cams, np.array(mids)[:, None, :])
-    return float((X[0] - e.centre) @ e.normal)
+    u, v = e.major, np.cross(e.normal, e.major)
+    apex = np.array([cam.centre for cam in cams]) - e.centre  # (V, 3)
+    o = np.column_stack([apex @ u / e.a, apex @ v / e.b])
+    r = np.hypot(o[:, 0], o[:, 1])
+    if np.any(r <= 1.0):
+        return float("nan")  # a camera inside the cylinder
+    t = np.arctan2(o[:, 1], o[:, 0])[:, None] + np.array([1.0, -1.0]) * np.arccos(1.0 / r)[:, None]
+    q = e.centre + (e.a * np.cos(t))[..., None] * u + (e.b * np.sin(t))[..., None] * v  # (V, 2, 3)
+    Rt = _extrinsics(cams)  # (V, 3, 4)
+    Xc = np.einsum("vij,vkj->vki", Rt[:, :, :3], q) + Rt[:, None, :, 3]
+    use = np.all(Xc[..., 2] > 0.0, axis=1)  # both points in front of the camera
+    if use.sum() < 2:
+        return float("nan")
+    xn = np.mean(Xc[use, :, :2] / Xc[use, :, 2:3], axis=1)  # (V, 2) midpoints, eq. 4.7
+    P = Rt[use]
+    A = np.concatenate([xn[:, :1] * P[:, 2] - P[:, 0], xn[:, 1:] * P[:, 2] - P[:, 1]])
+    A /= np.linalg.norm(A, axis=1, keepdims=True)  # every view weighs the same, as triangulate
+    Xh = np.linalg.eigh(A.T @ A)[1][:, 0]
+    if abs(Xh[3]) < 1e-12:
+        return float("nan")
+    return float((Xh[:3] / Xh[3] - e.centre) @ e.normal)
+
+
+def _extrinsics(cams: Sequence[Camera]) -> NDArray:
+    """(V, 3, 4) ``[R | t]`` of the cameras."""
+    return np.stack([np.hstack([cam.R, cam.t[:, None]]) for cam in cams])
 
 
 # --------------------------------------------------------------------- gate

@@ -12,6 +12,7 @@ from limbscope.core.ellipse import (
     ellipse_from_conic,
     fit_ellipse,
     fit_ellipse_constraints,
+    fit_ellipse_dual,
     fit_ellipse_to_tangents,
     fit_perspective_ellipse,
     point_residuals,
@@ -266,3 +267,110 @@ def test_weighted_tangent_fit():
     same(e, fit_ellipse_to_tangents(lines, weights=w, loss="soft_l1", f_scale=0.5).ellipse, 1e-6)
     with pytest.raises(ValueError, match="line_weights"):
         fit_ellipse_to_tangents(lines, weights=w[:3])
+
+
+# ------------------------------------------------------ closed-form dual fit
+@PROPS
+@given(ellipses(), st.integers(5, 10), st.integers(0, 2**32 - 1))
+def test_dual_conic_fit_exact(e, n, seed):
+    """Exact tangent lines: the linear dual-conic fit is the ellipse to round-off."""
+    t = np.sort(np.random.default_rng(seed).uniform(0, 2 * np.pi, n))
+    t[1:] = np.maximum(t[1:], t[:-1] + 0.3)
+    fit = fit_ellipse_dual(np.array([tangent_line(e, ti) for ti in t]))
+    assert fit.ellipse is not None, fit.reason
+    same(e, fit.ellipse, 1e-9)
+    assert fit.rms < 1e-9 * e.a
+
+
+def test_dual_conic_fit_metric_scale():
+    """A limb section in metres (the multi-view method's units), eight lines: to 1e-12 m."""
+    e = Ellipse2D([0.0123, -0.004], 0.045, 0.034, 1.1)
+    lines = np.array([tangent_line(e, t) for t in np.linspace(0, 2 * np.pi, 8, endpoint=False)])
+    f = fit_ellipse_dual(lines).ellipse
+    np.testing.assert_allclose([*f.centre, f.a, f.b], [0.0123, -0.004, 0.045, 0.034], atol=1e-12)
+    assert abs(f.phi - 1.1) < 1e-9
+
+
+def test_dual_conic_fit_noise_and_refinement():
+    """0.5 px line noise on a 60 x 30 px ellipse: the linear fit is close, least squares closer."""
+    rng = np.random.default_rng(3)
+    e = Ellipse2D([400.0, 300.0], 60.0, 30.0, -0.4)
+    err = lambda f: max(np.linalg.norm(f.centre - e.centre), abs(f.a - e.a), abs(f.b - e.b))  # noqa: E731
+    lin, ref = [], []
+    for _ in range(30):
+        lines = np.array([tangent_line(e, t) for t in np.linspace(0.2, 6.2, 8)])
+        lines[:, 2] += rng.normal(scale=0.5, size=8)
+        d, f = fit_ellipse_dual(lines), fit_ellipse_to_tangents(lines)
+        lin.append(err(d.ellipse))
+        ref.append(err(f.ellipse))
+        assert f.rms <= d.rms + 1e-12  # the refinement lowers the geometric residual
+    assert np.median(lin) < 2.0 and np.median(ref) < 1.0
+    assert np.median(ref) <= np.median(lin)
+
+
+def test_dual_conic_fit_degenerate_inputs_give_reasons():
+    e = Ellipse2D([0.0, 0.0], 3.0, 2.0, 0.0)
+    four = np.array([tangent_line(e, t) for t in (0, 1, 2, 3)])
+    assert "need >= 5" in fit_ellipse_dual(four).reason
+    assert "need >= 5" in fit_ellipse_dual(np.vstack([four, np.full((2, 3), np.nan)])).reason
+    # five lines through one point (a pencil): no conic is determined
+    th = np.linspace(0.1, 2.9, 5)
+    pencil = np.column_stack([np.cos(th), np.sin(th), -(np.cos(th) * 2 + np.sin(th) * 1)])
+    fit = fit_ellipse_dual(pencil)
+    assert fit.ellipse is None and "do not determine" in fit.reason
+    # the same line five times
+    fit = fit_ellipse_dual(np.repeat(four[:1], 5, axis=0))
+    assert fit.ellipse is None and fit.reason
+    # lines through two points only (two pencils): a degenerate dual conic
+    p, q = np.array([-5.0, 0.0]), np.array([5.0, 0.0])
+    rows = []
+    for c, angles in ((p, (0.3, 1.2, 2.0)), (q, (0.5, 1.6, 2.6))):
+        for a in angles:
+            n = np.array([np.cos(a), np.sin(a)])
+            rows.append([n[0], n[1], -n @ c])
+    fit = fit_ellipse_dual(np.array(rows))
+    assert fit.ellipse is None and fit.reason
+    # tangents of a hyperbola x^2 - y^2 = 1 (lines x cosh t - y sinh t = 1, normalised)
+    t = np.linspace(-1.5, 1.5, 6)
+    h = np.column_stack([np.cosh(t), -np.sinh(t), -np.ones_like(t)])
+    h /= np.hypot(h[:, 0], h[:, 1])[:, None]
+    fit = fit_ellipse_dual(h)
+    assert fit.ellipse is None and "hyperbola" in fit.reason
+
+
+# ------------------------------------------------------- the small LM solver
+@pytest.mark.parametrize("loss", ["linear", "soft_l1"])
+def test_levenberg_marquardt_matches_scipy(loss):
+    """The fits' own solver reaches scipy least_squares' optimum (same cost) to 1e-9."""
+    from limbscope.core import ellipse as E
+    from scipy.optimize import least_squares
+
+    rng = np.random.default_rng(11)
+    flat = 0
+    for _ in range(10):
+        e = Ellipse2D(rng.uniform(-1, 1, 2), rng.uniform(0.5, 2), rng.uniform(0.3, 0.5),
+                      rng.uniform(-3, 3))
+        lines = np.array([tangent_line(e, t) for t in np.sort(rng.uniform(0, 2 * np.pi, 9))])
+        lines[:, 2] += rng.normal(scale=0.05, size=9)
+        lines[3, 2] += 0.5  # one outlier line
+        w = rng.uniform(0.5, 2.0, 9)
+        pts = np.empty((0, 2))
+
+        def evaluate(p, pts=pts, lines=lines, w=w):
+            r, J = E._residuals_jacobian(p, pts, lines)
+            return r * w, J * w[:, None]
+
+        p0 = E._pack(Ellipse2D(e.centre + 0.1, e.a * 1.1, e.b * 0.9, e.phi + 0.1))
+        f_scale = None if loss == "linear" else 0.1
+        ours = E._levenberg_marquardt(evaluate, p0, f_scale, 200, 1e-12)
+        ref = least_squares(lambda p: evaluate(p)[0], p0, jac=lambda p: evaluate(p)[1],
+                            loss=loss, f_scale=f_scale or 1.0, xtol=1e-15, ftol=1e-15,
+                            gtol=1e-15, max_nfev=2000)
+        if not E._proper(ref.x):  # the optimum is a flat conic: ours must say so too
+            assert not E._proper(ours.x)
+            flat += 1
+            continue
+        assert ours.cost <= ref.cost * (1 + 1e-9)
+        np.testing.assert_allclose(ours.x[:4], ref.x[:4], atol=1e-6)
+        assert abs(np.sin(ours.x[4] - ref.x[4])) < 1e-6
+    assert flat <= 2

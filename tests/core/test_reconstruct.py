@@ -434,3 +434,44 @@ def test_silhouette_points():
         np.testing.assert_allclose(silhouette_points(e, cam.centre), tangent_points(e, cam.centre),
                                    atol=1e-12)
     assert silhouette_points(e, e.centre + 0.01 * e.major) is None  # inside the limb
+
+
+def test_midpoint_bias_equals_the_pixel_round_trip():
+    """The batched bias equals projecting, undistorting and triangulating view by view."""
+    from limbscope.core.camera import triangulate
+    from limbscope.core.reconstruct import _midpoint_bias
+
+    rig = make_rig()  # with lens distortion
+    refs = []
+    for j, e in make_arm(roll_deg=30.0).items():
+        mids = []
+        for cam in rig:
+            q = silhouette_points(e, cam.centre)
+            mids.append(cam.distort_normalized(cam.normalized(cam.project(q)).mean(axis=0))[0])
+        X, _ = triangulate(list(rig), np.array(mids)[:, None, :])
+        ref = float((X[0] - e.centre) @ e.normal)
+        got = _midpoint_bias(list(rig), e)
+        refs.append(abs(ref))
+        assert abs(got - ref) < 1e-9, (j, got, ref)
+    assert 1e-4 < max(refs) < 5e-3, refs  # a real offset: a tenth of a millimetre or more
+    inside = JointEllipse(rig["cam0"].centre, e.normal, e.major, 0.5, 0.4)
+    assert np.isnan(_midpoint_bias(list(rig), inside))  # a camera inside the cylinder
+
+
+def test_multi_fit_is_reused_only_for_identical_inputs():
+    """The fusion re-runs frames: identical inputs return the same fit, any change refits."""
+    rig = make_rig()
+    arm = make_arm()
+    pts = contour_points(rig, arm, noise_px=0.3, seed=4)
+    e = arm["elbow"]
+    cams, p = list(rig), [pts["elbow"][n] for n in rig.names]
+    first = original_ellipse_multi(cams, p, e.centre, e.normal, 0.5)
+    again = original_ellipse_multi(cams, [x.copy() for x in p], e.centre.copy(), e.normal, 0.5)
+    assert again[0] is first[0] and again[1:] == first[1:]
+    moved = [x.copy() for x in p]
+    moved[1][0, 0] += 0.25
+    other = original_ellipse_multi(cams, moved, e.centre, e.normal, 0.5)
+    assert other[0] is not first[0] and abs(other[0].a - first[0].a) > 0
+    plain = original_ellipse_multi(cams, p, e.centre, e.normal, None)
+    assert plain[0] is not first[0]
+    assert errors(first[0], e)["a"] < 2e-3 and errors(plain[0], e)["a"] < 2e-3
