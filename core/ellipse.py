@@ -345,7 +345,8 @@ def _dual_fit(lines: NDArray) -> tuple[Ellipse2D | None, str]:
     Cs = np.array([[p[0], p[1], p[3]], [p[1], p[2], p[4]], [p[3], p[4], p[5]]])
     # C = adj(C*) (C* is defined up to scale, so the adjugate serves as its inverse)
     C = np.array([np.cross(Cs[1], Cs[2]), np.cross(Cs[2], Cs[0]), np.cross(Cs[0], Cs[1])])
-    if abs(np.linalg.det(Cs)) <= 1e-12 * np.max(np.abs(Cs)) ** 3:
+    lam = np.abs(np.linalg.eigvalsh(Cs))
+    if lam.min() <= 1e-12 * lam.max():
         return None, "the dual conic is degenerate (the lines pass through one or two points)"
     e = ellipse_from_conic(C)
     if e is None:
@@ -645,9 +646,8 @@ def fit_ellipse_constraints(
             f"under-determined: {len(pts)} points and {len(ln)} tangent lines "
             "give fewer than the 5 constraints an ellipse needs",
         )
-    # normalise: centre and scale on the points, or on the lines' feet nearest the origin
-    ref = pts if len(pts) >= 2 else np.vstack([pts, -ln[:, :2] * ln[:, 2:3]])
-    mu, s = _normaliser(ref)
+    # normalise: centre and scale on the points, or on the point nearest the lines
+    mu, s = _normaliser(pts) if len(pts) >= 2 else _line_normaliser(ln)
     u, lu = (pts - mu) / s, _lines_normalised(ln, mu, s)
     guess0 = (
         None
