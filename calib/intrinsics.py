@@ -222,7 +222,8 @@ def _calibrate(views: list[BoardView], image_size: tuple[int, int], flags: int,
     if flags & cv2.CALIB_FIX_ASPECT_RATIO:  # OpenCV reports fy's; fx = fy * ratio moves with it
         sd[0] = sd[1] * K[0, 0] / K[1, 1]
     names = ("fx", "fy", "cx", "cy")
-    return float(rms), K, dist.ravel()[:5], per_view, {n: float(v) for n, v in zip(names, sd)}
+    return float(rms), K, dist.ravel()[:5], per_view, {n: float(v) for n, v in
+                                                      zip(names, sd, strict=True)}
 
 
 def calibrate_views(name: str, views: list[BoardView], image_size: tuple[int, int],

@@ -42,6 +42,10 @@ from numpy.typing import NDArray
 log = logging.getLogger(__name__)
 
 
+#: Half-angle (degrees) of the marker outline toward the stick that the circle fit ignores.
+STICK_SECTOR_DEG = 80.0
+
+
 @dataclass(frozen=True)
 class BlobOptions:
     """Blob detection settings (pixel sizes for a 640x480 image, scaled by image width).
@@ -154,6 +158,13 @@ def _outer_circle(win: NDArray, toward: NDArray, up: int = 8) -> NDArray | None:
     (algebraic, Kasa) to that arc of the half-level contour of the 8x upsampled
     window, dropping points well inside the circle (other occluders) and refitting.
 
+    A circle is the exact model for a ball (its perspective image is an ellipse
+    elongated by about ``(r / d)**2``, 0.01 px here), so the fit is unbiased for real
+    spherical markers whatever hides the other side.  It is not for an outline that
+    is not round: the phantom's coarse 16x12 LED mesh is pointed toward its poles
+    (on the wand axis), 1.4 % of the radius, and the centre comes out that much
+    outward; see docs/calibration-notes.md.
+
     Returns None when the blob is too small (radius < 1.5 px) for a fit.
     """
     lo = float(np.median(np.concatenate([win[0], win[-1], win[:, 0], win[:, -1]])))
@@ -168,7 +179,7 @@ def _outer_circle(win: NDArray, toward: NDArray, up: int = 8) -> NDArray | None:
         return None
     rough = pts.mean(axis=0)
     u = pts - rough
-    keep = (u @ toward) < np.cos(np.radians(80)) * np.linalg.norm(u, axis=1)
+    keep = (u @ toward) < np.cos(np.radians(STICK_SECTOR_DEG)) * np.linalg.norm(u, axis=1)
     if keep.sum() < 10:
         return None
     pts = pts[keep]
