@@ -15,10 +15,8 @@ lengths and principal point (``refine_intrinsics``).  Residuals are
 reprojection errors in pixels through OpenCV's five-coefficient distortion
 model (FORMATS.md section 2), with a soft-L1 loss in a first pass; the Jacobian is estimated by
 finite differences over a sparsity pattern (``jac_sparsity``), so the cost
-stays linear in the number of observations.  Then observations farther than
-3.5 robust sigmas from the solution (:func:`outlier_limit`) are dropped and
-the problem solved again by plain least squares, re-judging all observations
-after each solve.
+stays linear in the number of observations.  A second pass drops
+observations far from the first solution.
 """
 
 from __future__ import annotations
@@ -264,27 +262,6 @@ def _solve(prob: _Problem, p0: NDArray, max_nfev: int, robust: bool) -> NDArray:
     return res.x
 
 
-#: Observations farther than this many sigmas are outliers (2D Gaussian errors: the error
-#: norm is Rayleigh distributed; 0.2 % of good observations lie beyond 3.5 sigma).
-OUTLIER_SIGMAS = 3.5
-#: ... but never below this many pixels (detections are not better than that).
-OUTLIER_FLOOR_PX = 0.5
-
-
-def outlier_limit(err: NDArray) -> float:
-    """Outlier threshold in pixels for reprojection error norms ``err``.
-
-    The per-axis noise sigma is estimated robustly from the median error norm (for a
-    2D Gaussian the norm is Rayleigh distributed with median ``sigma * sqrt(2 ln 2)``),
-    so a few gross errors do not inflate it; the limit is ``OUTLIER_SIGMAS`` sigmas,
-    at least ``OUTLIER_FLOOR_PX``.  (A fixed multi-pixel floor let sub-pixel data keep
-    0.6-3 px blunders -- a marker partly hidden by the stick, two blobs touching --
-    and those, not the noise, set the accuracy.)
-    """
-    sigma = float(np.median(err)) / np.sqrt(2 * np.log(2))
-    return max(OUTLIER_FLOOR_PX, OUTLIER_SIGMAS * sigma)
-
-
 def bundle_adjust(cams: list[Camera], ref: int, R: list[NDArray], t: list[NDArray],
                   points: NDArray, obs: Observations, *, board: NDArray | None = None,
                   wand_pairs: NDArray | None = None, wand_length: float = 0.0,
@@ -315,9 +292,8 @@ def bundle_adjust(cams: list[Camera], ref: int, R: list[NDArray], t: list[NDArra
     refine_intrinsics : bool
         Also refine fx, fy, cx, cy of every camera.
     outlier_px : float, optional
-        After a first (robust) solve, drop observations with larger error and solve
-        again, re-judging every observation after each solve (at most three rounds).
-        Default :func:`outlier_limit` of the kept errors (3.5 robust sigmas, >= 0.5 px).
+        After a first solve, drop observations with larger error and solve again.
+        Default ``max(3 px, 5 * 1.4826 * MAD)``.
     max_nfev : int
         Function evaluations per solve.
 
@@ -339,25 +315,18 @@ def bundle_adjust(cams: list[Camera], ref: int, R: list[NDArray], t: list[NDArra
                         wand_weight or 0.0, True)
         p = _solve(prob, prob.pack(list(rodrigues(rv)), list(tt), pts), max_nfev // 4,
                    robust=True)
-    # outliers: drop, solve again, re-judge every observation with the new solution (one
-    # that fitted badly only because of its neighbours' outliers comes back) until stable
-    full = _Problem(cams, ref, obs, len(points), board, wand_pairs, wand_length,
-                    wand_weight or 0.0, refine_intrinsics)  # same parameter layout as ``prob``
-    keep = np.ones(len(obs.cam), bool)
-    for rnd in range(3):
-        err = np.linalg.norm(full.reprojection(p), axis=1)
-        limit = outlier_px if outlier_px is not None else outlier_limit(err[keep])
-        new = err <= limit
-        if rnd and np.array_equal(new, keep):
-            break
-        keep = new
-        prob = _Problem(cams, ref, obs.subset(keep), len(points), board, wand_pairs,
-                        wand_length, wand_weight or 0.0, refine_intrinsics)
-        p = _solve(prob, p, max_nfev // 4 if refine_intrinsics else max_nfev, robust=False)
+    err = np.linalg.norm(prob.reprojection(p), axis=1)
+    med = float(np.median(err))
+    limit = outlier_px if outlier_px is not None else max(3.0, med + 5 * 1.4826 * float(
+        np.median(np.abs(err - med))))
+    keep = err <= limit
     dropped = int((~keep).sum())
     if dropped:
-        log.info("bundle adjustment: dropped %d of %d observations over %.2f px",
-                 dropped, len(keep), limit)
+        log.info("bundle adjustment: dropping %d of %d observations over %.2f px",
+                 dropped, len(err), limit)
+    prob = _Problem(cams, ref, obs.subset(keep), len(points), board, wand_pairs, wand_length,
+                    wand_weight or 0.0, refine_intrinsics)
+    p = _solve(prob, p, max_nfev // 4 if refine_intrinsics else max_nfev, robust=False)
     err = np.linalg.norm(prob.reprojection(p), axis=1)
     cams_out = prob.cameras(p)
     rms = {}
