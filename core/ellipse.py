@@ -411,6 +411,47 @@ def _residuals_jacobian(p: NDArray, points: NDArray, lines: NDArray) -> tuple[ND
     return r, J
 
 
+def _residuals_jacobian_batch(P: NDArray, points: NDArray,
+                              lines: NDArray) -> tuple[NDArray, NDArray]:
+    """:func:`_residuals_jacobian` of K parameter rows ``(K, 5)``: ``(K, N)`` and ``(K, N, 5)``."""
+    cx, cy = P[:, :1], P[:, 1:2]
+    a2 = np.exp(2 * np.clip(P[:, 2:3], -30.0, 30.0))
+    b2 = np.exp(2 * np.clip(P[:, 3:4], -30.0, 30.0))
+    c, s = np.cos(P[:, 4:5]), np.sin(P[:, 4:5])
+    n_p = len(points)
+    r = np.empty((len(P), n_p + len(lines)))
+    J = np.empty((len(P), n_p + len(lines), 5))
+    if n_p:
+        wx, wy = points[None, :, 0] - cx, points[None, :, 1] - cy
+        u1, u2 = wx * c + wy * s, -wx * s + wy * c
+        g1, g2 = u1 / a2, u2 / b2
+        f = u1 * g1 + u2 * g2 - 1.0
+        G = np.maximum(np.sqrt(g1 * g1 + g2 * g2), 1e-300)
+        q = f / (2 * G)
+        r[:, :n_p] = q
+        h1, h2 = u1 / (a2 * a2), u2 / (b2 * b2)
+        k = 1.0 / (2 * G)
+        J[:, :n_p, 0] = k * (-2 * (g1 * c - g2 * s) + q * 2 * (h1 * c - h2 * s) / G)
+        J[:, :n_p, 1] = k * (-2 * (g1 * s + g2 * c) + q * 2 * (h1 * s + h2 * c) / G)
+        J[:, :n_p, 2] = k * (-2 * u1 * g1 + q * 4 * u1 * h1 / G)
+        J[:, :n_p, 3] = k * (-2 * u2 * g2 + q * 4 * u2 * h2 / G)
+        uu = 2 * u1 * u2
+        J[:, :n_p, 4] = k * (uu * (1 / a2 - 1 / b2) - q * uu * (1 / a2**2 - 1 / b2**2) / G)
+    if len(lines):
+        nx, ny = lines[None, :, 0], lines[None, :, 1]
+        d = nx * cx + ny * cy + lines[None, :, 2]
+        nu, nv = nx * c + ny * s, -nx * s + ny * c
+        h = np.maximum(np.sqrt(a2 * nu * nu + b2 * nv * nv), 1e-300)
+        r[:, n_p:] = np.abs(d) - h
+        sd = np.where(d >= 0, 1.0, -1.0)
+        J[:, n_p:, 0] = sd * nx
+        J[:, n_p:, 1] = sd * ny
+        J[:, n_p:, 2] = -a2 * nu * nu / h
+        J[:, n_p:, 3] = -b2 * nv * nv / h
+        J[:, n_p:, 4] = -(a2 - b2) * nu * nv / h
+    return r, J
+
+
 def _batch_cost(params: NDArray, points: NDArray, lines: NDArray) -> NDArray:
     """Sum of squared point and tangent residuals for K candidate parameter rows ``(K, 5)``."""
     c, a, b, phi = params[:, :2], np.exp(params[:, 2]), np.exp(params[:, 3]), params[:, 4]
@@ -489,8 +530,15 @@ _MAX_LOG_RATIO = math.log(1e4)  # b/a >= 1e-4
 
 def _proper(p: NDArray) -> bool:
     """Parameters of a proper ellipse: finite, bounded axes, not flat."""
-    return bool(np.all(np.isfinite(p)) and abs(p[2]) < _MAX_LOG_AXIS
-                and abs(p[3]) < _MAX_LOG_AXIS and abs(p[2] - p[3]) < _MAX_LOG_RATIO)
+    cx, cy, la, lb, phi = p.tolist()
+    return (math.isfinite(cx + cy + phi) and abs(la) < _MAX_LOG_AXIS
+            and abs(lb) < _MAX_LOG_AXIS and abs(la - lb) < _MAX_LOG_RATIO)
+
+
+def _proper_rows(P: NDArray) -> NDArray:
+    """:func:`_proper` of each row of ``(K, 5)`` parameters."""
+    return (np.all(np.isfinite(P), axis=1) & (np.abs(P[:, 2]) < _MAX_LOG_AXIS)
+            & (np.abs(P[:, 3]) < _MAX_LOG_AXIS) & (np.abs(P[:, 2] - P[:, 3]) < _MAX_LOG_RATIO))
 
 
 def _robust_cost(r: NDArray, f_scale: float | None) -> float:
@@ -555,8 +603,8 @@ def _levenberg_marquardt(evaluate, p0: NDArray, f_scale: float | None, max_nfev:
                 p_new = p + step
                 r_new, J_new = evaluate(p_new)
                 nfev += 1
-                cost_new = _robust_cost(r_new, f_scale) if np.all(np.isfinite(r_new)) else np.inf
-                if cost_new <= cost:
+                cost_new = _robust_cost(r_new, f_scale)  # NaN when a residual is
+                if cost_new <= cost:  # not finite: never accepted
                     break
                 if nfev >= max_nfev:
                     return _Solution(p, cost)
@@ -572,21 +620,93 @@ def _levenberg_marquardt(evaluate, p0: NDArray, f_scale: float | None, max_nfev:
     return _Solution(p, cost)
 
 
-def _multistart(solve, starts: list[Ellipse2D]):
-    """A coarse solve from every start (stopping at an exact fit), the two best refined."""
+def _coarse_batch(evaluate_batch, P0: NDArray, f_scale: float | None, max_nfev: int,
+                  tol: float) -> tuple[NDArray, NDArray]:
+    """A few Levenberg-Marquardt iterations from K starts at once (the multi-start screen).
+
+    The same cost and steps as :func:`_levenberg_marquardt`, one trial step per
+    start and iteration (``max_nfev`` evaluations each), all K 5 x 5 systems
+    solved together.  Returns the parameters ``(K, 5)`` and costs ``(K,)``
+    (inf where the residuals were not finite).
+    """
+    P = np.array(P0, dtype=np.float64)
+    r, J = evaluate_batch(P)
+
+    def costs(r: NDArray) -> NDArray:
+        if f_scale is None:
+            c = 0.5 * np.sum(r * r, axis=1)
+        else:
+            c = f_scale * f_scale * np.sum(np.sqrt(1.0 + (r / f_scale) ** 2) - 1.0, axis=1)
+        return np.where(np.isfinite(c), c, np.inf)
+
+    cost = costs(r)
+    lam = np.full(len(P), 1e-3)
+    live = np.isfinite(cost)
+    for _ in range(max_nfev - 1):
+        k = np.flatnonzero(live)
+        if k.size == 0:
+            break
+        rk, Jk = r[k], J[k]
+        if f_scale is None:
+            H = np.einsum("knp,knq->kpq", Jk, Jk)
+            g = np.einsum("knp,kn->kp", Jk, rk)
+        else:
+            w = 1.0 / (1.0 + (rk / f_scale) ** 2)
+            wg = np.sqrt(w)
+            H = np.einsum("knp,kn,knq->kpq", Jk, w * wg, Jk)
+            g = np.einsum("knp,kn->kp", Jk, wg * rk)
+        d = np.diagonal(H, axis1=1, axis2=2).copy()
+        np.maximum(d, 1e-12 * np.maximum(d.max(axis=1, keepdims=True), 1e-300), out=d)
+        A = H.copy()
+        A[:, range(5), range(5)] += lam[k, None] * d
+        try:
+            step = np.linalg.solve(A, -g[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            step = np.stack([np.linalg.lstsq(Ai, -gi, rcond=None)[0]
+                             for Ai, gi in zip(A, g, strict=True)])
+        Pn = P[k] + step
+        rn, Jn = evaluate_batch(Pn)
+        cn = costs(rn)
+        ok = cn <= cost[k]
+        gain = cost[k] - cn
+        acc = k[ok]
+        P[acc], r[acc], J[acc] = Pn[ok], rn[ok], Jn[ok]
+        done = ok & ((gain <= tol * cost[k]) | (cn == 0.0))
+        cost[acc] = cn[ok]
+        lam[acc] = np.maximum(lam[acc] / 10.0, 1e-12)
+        lam[k[~ok]] *= 10.0
+        live[k[done]] = False
+        live[k] &= lam[k] <= 1e16
+        live[acc] &= _proper_rows(P[acc])
+    return P, cost
+
+
+def _multistart(solve, starts: list[Ellipse2D], coarse=None):
+    """A coarse solve from every start (stopping at an exact fit), the two best refined.
+
+    ``coarse(P0) -> (P, cost)``, when given, screens all starts at once
+    (:func:`_coarse_batch`) instead of one ``solve`` per start.
+    """
     if len(starts) == 1:
         return solve(_pack(starts[0]), 200, 1e-10)
-    coarse = []
-    for g in starts:
-        sol = solve(_pack(g), 15, 1e-8)
-        if sol is not None:
-            coarse.append(sol)
-            if sol.cost < 1e-24:  # exact (normalised units): no other start can do better
-                break
-    coarse.sort(key=lambda sol: sol.cost)
+    if coarse is not None:
+        P, cost = coarse(np.array([_pack(g) for g in starts]))
+        good = np.isfinite(cost) & _proper_rows(P)
+        order = [i for i in np.argsort(cost, kind="stable") if good[i]]
+        seeds = [P[i] for i in order[:2]]
+    else:
+        found = []
+        for g in starts:
+            sol = solve(_pack(g), 15, 1e-8)
+            if sol is not None:
+                found.append(sol)
+                if sol.cost < 1e-24:  # exact (normalised units): no other start can do better
+                    break
+        found.sort(key=lambda sol: sol.cost)
+        seeds = [sol.x for sol in found[:2]]
     best = None
-    for c in coarse[:2]:
-        sol = solve(c.x, 200, 1e-14)
+    for x in seeds:
+        sol = solve(x, 200, 1e-14)
         if sol is not None and (best is None or sol.cost < best.cost):
             best = sol
     return best
@@ -695,11 +815,23 @@ def fit_ellipse_constraints(
         # an optimum with b/a < 1e-4 or axes beyond e^+-30 (data spread ~ 1) is degenerate
         return sol if _proper(sol.x) else None
 
+    def evaluate_batch(P: NDArray) -> tuple[NDArray, NDArray]:
+        r, J = _residuals_jacobian_batch(P, u, lu)
+        if w is not None:
+            r[:, len(u):] *= w
+            J[:, len(u):] *= w[:, None]
+        return r, J
+
+    def coarse(P0: NDArray) -> tuple[NDArray, NDArray]:
+        return _coarse_batch(evaluate_batch, P0, None if loss == "linear" else f_scale / s,
+                             15, 1e-8)
+
+    batch = coarse if loss in ("linear", "soft_l1") else None
     starts = _initial_guesses(u, lu, guess0)
-    best = _multistart(solve, starts)
+    best = _multistart(solve, starts, batch)
     if best is None and len(pts) == 0 and len(starts) == 1:
         # the dual-conic start alone failed: search the grid (once; a failed grid is final)
-        best = _multistart(solve, _initial_guesses(u, lu, guess0, grid=True))
+        best = _multistart(solve, _initial_guesses(u, lu, guess0, grid=True), batch)
     if best is None:
         return EllipseFit(None, "no proper ellipse fits: the least-squares optimum "
                                 "degenerates to a flat or unbounded conic")

@@ -374,3 +374,24 @@ def test_levenberg_marquardt_matches_scipy(loss):
         np.testing.assert_allclose(ours.x[:4], ref.x[:4], atol=1e-6)
         assert abs(np.sin(ours.x[4] - ref.x[4])) < 1e-6
     assert flat <= 2
+
+
+def test_batched_residuals_equal_the_single_ones():
+    """The multi-start screen evaluates K starts at once: the same numbers as one by one."""
+    from limbscope.core import ellipse as E
+
+    rng = np.random.default_rng(2)
+    pts = rng.normal(size=(2, 2))
+    lines = np.array([tangent_line(Ellipse2D([0.1, -0.2], 1.3, 0.7, 0.4), t)
+                      for t in np.linspace(0, 6, 7)])
+    P = np.column_stack([rng.normal(size=(6, 2)), rng.normal(size=(6, 2)) * 0.3,
+                         rng.uniform(-3, 3, 6)])
+    for points in (pts, np.empty((0, 2))):
+        r, J = E._residuals_jacobian_batch(P, points, lines)
+        for k, p in enumerate(P):
+            r1, J1 = E._residuals_jacobian(p, points, lines)
+            np.testing.assert_allclose(r[k], r1, rtol=1e-13, atol=1e-13)
+            np.testing.assert_allclose(J[k], J1, rtol=1e-13, atol=1e-13)
+    assert list(E._proper_rows(np.array([[0, 0, 0, -1, 0], [0, 0, 0, -10, 0],
+                                         [np.nan, 0, 0, 0, 0], [0, 0, 31, 30.5, 0]]))) == \
+        [True, False, False, False]
