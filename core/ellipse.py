@@ -337,14 +337,17 @@ def _dual_fit(lines: NDArray) -> tuple[Ellipse2D | None, str]:
     """
     a, b, c = lines.T
     A = np.column_stack([a * a, 2 * a * b, b * b, 2 * a * c, 2 * b * c, c * c])
-    _, sv, vt = np.linalg.svd(A)  # vt is 6 x 6: its last row spans the null space
+    _, sv, vt = np.linalg.svd(A, full_matrices=len(A) < 6)  # vt 6 x 6: last row = null space
     if sv[4] <= 1e-10 * sv[0]:  # a second null vector: a family of conics fits
         return None, ("the tangent lines do not determine a conic (fewer than 5 distinct "
                       "lines, or all through one point)")
     p = vt[-1]
     Cs = np.array([[p[0], p[1], p[3]], [p[1], p[2], p[4]], [p[3], p[4], p[5]]])
     # C = adj(C*) (C* is defined up to scale, so the adjugate serves as its inverse)
-    C = np.array([np.cross(Cs[1], Cs[2]), np.cross(Cs[2], Cs[0]), np.cross(Cs[0], Cs[1])])
+    (m00, m01, m02), (_, m11, m12), (_, _, m22) = Cs.tolist()
+    C = np.array([[m11 * m22 - m12 * m12, m02 * m12 - m01 * m22, m01 * m12 - m02 * m11],
+                  [m02 * m12 - m01 * m22, m00 * m22 - m02 * m02, m01 * m02 - m00 * m12],
+                  [m01 * m12 - m02 * m11, m01 * m02 - m00 * m12, m00 * m11 - m01 * m01]])
     lam = np.abs(np.linalg.eigvalsh(Cs))
     if lam.min() <= 1e-12 * lam.max():
         return None, "the dual conic is degenerate (the lines pass through one or two points)"

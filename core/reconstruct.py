@@ -48,6 +48,7 @@ Steps:
 
 from __future__ import annotations
 
+import math
 from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -164,12 +165,12 @@ def joint_centres(
     """
     cams = rig.cameras
     mids = np.full((len(cams), len(joints), 2), np.nan)
-    for j, joint in enumerate(joints):
-        per_cam = points.get(joint, {})
-        for v, cam in enumerate(cams):
-            p = _valid_points(per_cam.get(cam.name))
-            if p is not None:
-                mids[v, j] = cam.distort_normalized(cam.normalized(p).mean(axis=0))[0]  # eq. 4.7
+    for v, cam in enumerate(cams):  # one undistortion per camera for all its joints
+        seen = [(j, p) for j, joint in enumerate(joints)
+                if (p := _valid_points(points.get(joint, {}).get(cam.name))) is not None]
+        if seen:
+            xn = cam.normalized(np.concatenate([p for _, p in seen])).reshape(-1, 2, 2)
+            mids[v, [j for j, _ in seen]] = cam.distort_normalized(xn.mean(axis=1))  # eq. 4.7
     return triangulate_robust(cams, mids, outlier_px)
 
 
@@ -191,12 +192,22 @@ def cross_section_normals(centres: Mapping[str, NDArray]) -> dict[str, NDArray |
     return out
 
 
+def _cross(a: NDArray, b: NDArray) -> NDArray:
+    """Cross product of two 3-vectors (``np.cross`` costs ~10x more on single vectors)."""
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def _plane_basis(normal: NDArray) -> NDArray:
     """(2, 3) orthonormal in-plane axes ``e1, e2`` with ``e1 x e2 = normal``."""
-    helper = np.array([0.0, 0.0, 1.0]) if abs(normal[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-    e1 = np.cross(helper, normal)
-    e1 /= np.linalg.norm(e1)
-    return np.stack([e1, np.cross(normal, e1)])
+    n0, n1, n2 = np.asarray(normal, dtype=np.float64).tolist()
+    if abs(n2) < 0.9:  # e1 = z x n
+        e1 = np.array([-n1, n0, 0.0])
+    else:  # e1 = x x n
+        e1 = np.array([0.0, -n2, n1])
+    e1 /= math.sqrt(float(e1 @ e1))
+    return np.stack([e1, _cross(np.asarray(normal, dtype=np.float64), e1)])
 
 
 def _to_joint_ellipse(e: Ellipse2D, centre: NDArray, normal: NDArray) -> JointEllipse:
@@ -515,7 +526,7 @@ def silhouette_points(e: JointEllipse, apex: NDArray) -> NDArray | None:
     (2, 3) array or None
         None when ``apex`` lies inside the cylinder.
     """
-    u, v = e.major, np.cross(e.normal, e.major)
+    u, v = e.major, _cross(e.normal, e.major)
     o = np.array([(apex - e.centre) @ u / e.a, (apex - e.centre) @ v / e.b])
     r = float(np.linalg.norm(o))
     if r <= 1.0:
@@ -538,7 +549,7 @@ def _midpoint_bias(cams: Sequence[Camera], e: JointEllipse) -> float:
     undistorted normalized coordinates (what :func:`joint_centres` takes, so
     the lens distortion cancels), the N-view DLT of :func:`triangulate`.
     """
-    u, v = e.major, np.cross(e.normal, e.major)
+    u, v = e.major, _cross(e.normal, e.major)
     apex = np.array([cam.centre for cam in cams]) - e.centre  # (V, 3)
     o = np.column_stack([apex @ u / e.a, apex @ v / e.b])
     r = np.hypot(o[:, 0], o[:, 1])
