@@ -131,3 +131,38 @@ def test_temporal_filter_emits_every_frame_once_in_order(rig, n):
         lo, hi = max(0, r.frame - 2), min(n, r.frame + 3)
         assert r.ellipses["shoulder"].centre[0] == pytest.approx(np.mean(xs[lo:hi]), abs=1e-12)
         assert math.isnan(r.angles["elbow_angle_deg"])
+
+
+def _elbow_obs(name: str, source: str) -> ViewObservation:
+    none = dict.fromkeys(("shoulder", "elbow", "wrist"))
+    pts = dict(none, elbow=np.array([[10.0, 0.0], [10.0, 8.0]]))
+    return ViewObservation(name, 0, pts, dict.fromkeys(none, 0.5), dict.fromkeys(none, ""),
+                           np.zeros((0, 2)), np.zeros((0, 2)), 0,
+                           source=dict(none, elbow=source))
+
+
+def test_length_ratio_elbows_give_way_to_bent_arm_lengths(rig):
+    fusion = FrameFusion(rig, "right")
+    obs = {"a": _elbow_obs("a", "length-ratio"), "b": _elbow_obs("b", "corner"),
+           "c": _elbow_obs("c", "length-ratio")}
+
+    def points():
+        return {j: {n: o.points[j] for n, o in obs.items()} for j in ("shoulder", "elbow", "wrist")}
+
+    # no bent-arm frame yet: the 2D length-ratio elbows are all there is
+    for _ in range(20):
+        fusion.lengths["upper"].append(0.33)
+        fusion.lengths["fore"].append(0.22)
+    pts = points()
+    fusion._drop_length_ratio_elbows(obs, pts)
+    assert all(pts["elbow"][n] is not None for n in obs)
+    assert fusion._segment_lengths() == pytest.approx((0.33, 0.22))
+    # after five bent-arm frames the session's own lengths win and ratio elbows are dropped
+    for i in range(5):
+        fusion.bent_lengths["upper"].append(0.28 + 0.001 * i)
+        fusion.bent_lengths["fore"].append(0.26)
+    pts = points()
+    fusion._drop_length_ratio_elbows(obs, pts)
+    assert pts["elbow"]["a"] is None and pts["elbow"]["c"] is None
+    assert pts["elbow"]["b"] is not None  # a corner is a measurement: kept
+    assert fusion._segment_lengths() == pytest.approx((0.282, 0.26))
