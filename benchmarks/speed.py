@@ -1,9 +1,12 @@
 """Engine throughput and memory on the 250-frame four-camera ``motion`` session.
 
-Prints frame sets per second and peak memory (the parent process and the
-largest worker, from ``getrusage``) for ``limbscope process`` with the given
-workers, and — with ``--long`` — the same for a 2500-frame session made by
-repeating the 250-frame videos ten times, so that memory flatness in session
+Prints frame sets per second, peak memory (the parent process and the
+largest worker, from ``getrusage``) and CPU time per frame set (the parent,
+which runs the 3D stage, and all workers, which run the 2D stage: on a
+shared machine the CPU times say more than the wall time) for
+``limbscope process`` with the given workers and the load average, and
+— with ``--long`` — the same for a 2500-frame session made by repeating
+the 250-frame videos ten times, so that memory flatness in session
 length is measured rather than assumed.  Targets: >= 30 frame sets/s on this
 2-core machine, <= 1 GB peak, the same memory for 2500 frames.
 
@@ -17,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import time
@@ -30,12 +34,18 @@ import json, resource, sys, time
 from limbscope.core.pipeline import ProcessOptions, process_session
 from limbscope.core.session import load_session
 session = load_session(sys.argv[1])
+def cpu(who):
+    u = resource.getrusage(who)
+    return u.ru_utime + u.ru_stime
+c0, k0 = cpu(resource.RUSAGE_SELF), cpu(resource.RUSAGE_CHILDREN)
 t0 = time.perf_counter()
 process_session(session, sys.argv[2], ProcessOptions(workers=int(sys.argv[3]), method=sys.argv[4]))
 wall = time.perf_counter() - t0
 me = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
-print(json.dumps({"wall_s": wall, "parent_mb": me, "worker_mb": kids}))
+print(json.dumps({"wall_s": wall, "parent_mb": me, "worker_mb": kids,
+                  "parent_cpu_s": cpu(resource.RUSAGE_SELF) - c0,
+                  "worker_cpu_s": cpu(resource.RUSAGE_CHILDREN) - k0}))
 """
 
 
@@ -112,15 +122,21 @@ def main(argv: list[str] | None = None) -> int:
         sessions.append(_repeat(sessions[0], 10))
     print(
         f"{'session':24s} {'frame sets':>10s} {'wall s':>8s} {'sets/s':>8s} "
-        f"{'parent MB':>10s} {'worker MB':>10s}"
+        f"{'parent MB':>10s} {'worker MB':>10s} {'parent ms/set':>14s} {'workers ms/set':>15s}"
     )
     for s in sessions:
+        load = os.getloadavg()[0]
         m = measure(s, args.workers, args.method)
+        n = m["frame_sets"]
         print(
-            f"{s.name:24s} {m['frame_sets']:10d} {m['wall_s']:8.1f} "
-            f"{m['frame_sets'] / m['wall_s']:8.1f} {m['parent_mb']:10.0f} {m['worker_mb']:10.0f}"
+            f"{s.name:24s} {n:10d} {m['wall_s']:8.1f} "
+            f"{n / m['wall_s']:8.1f} {m['parent_mb']:10.0f} {m['worker_mb']:10.0f} "
+            f"{1000 * m['parent_cpu_s'] / n:14.1f} {1000 * m['worker_cpu_s'] / n:15.1f}"
+            f"   (load {load:.1f} -> {os.getloadavg()[0]:.1f})"
         )
-    print(f"(workers={args.workers}, method={args.method}; targets: >= 30 sets/s, <= 1024 MB)")
+    print(f"(workers={args.workers}, method={args.method}; targets: >= 30 sets/s, <= 1024 MB; "
+          f"CPU ms per frame set: the parent runs the 3D stage, the workers the 2D stage; "
+          f"{os.cpu_count()} cores)")
     return 0
 
 
