@@ -590,7 +590,10 @@ class PhantomScene:
         )
         self._wand.append(self._add(stick, (0.45, 0.32, 0.2), "wand", "wand"))
         for z in (-length / 2, length / 2):
-            led = pv.Sphere(radius=0.012, center=(0, 0, z), theta_resolution=16, phi_resolution=12)
+            # a real LED ball's outline is a circle; a coarse mesh's is a polygon pointed
+            # along the wand (16 x 12 facets biased the marker centres outward by
+            # 0.06-0.12 px, a 1.5-2.4 mm scale error at 2-3 m: docs/calibration-notes.md)
+            led = pv.Sphere(radius=0.012, center=(0, 0, z), theta_resolution=64, phi_resolution=48)
             self._wand.append(self._add(led, (1.0, 1.0, 1.0), "led", "wand", lit=False))
 
     # ------------------------------------------------------------- state
