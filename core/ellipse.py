@@ -728,9 +728,14 @@ def fit_ellipse_constraints(
 
     Minimises the sum of squared :func:`point_residuals` and
     :func:`tangent_residuals` (both in the data's units) over
-    ``(X_c, Y_c, log a, log b, phi)`` with ``scipy.optimize.least_squares``,
-    from several starting ellipses (a conic through 2 points and tangent to 3
-    lines is one of up to four), keeping the lowest cost.
+    ``(X_c, Y_c, log a, log b, phi)`` from several starting ellipses (a conic
+    through 2 points and tangent to 3 lines is one of up to four), keeping the
+    lowest cost.  For tangent lines alone the closed-form dual-conic fit
+    (:func:`fit_ellipse_dual`) is the one start, and a grid of starts is
+    searched only when it fails.  The ``"linear"`` and ``"soft_l1"`` losses
+    are minimised by this module's Levenberg-Marquardt (the same cost as
+    ``scipy.optimize.least_squares``, several times faster on these 5-parameter
+    problems), any other loss by ``least_squares``.
 
     Parameters
     ----------
