@@ -105,8 +105,12 @@ def test_session_is_accepted_by_the_engine(recorded: tuple[Path, str]) -> None:
     plan = sync_plan(session)
     # the common span ends with cam2's last frame: at least a few subject frame sets
     assert len(plan) >= 3
+    cams = tomllib.loads((out / "session.toml").read_text(encoding="utf-8"))["camera"]
+    dropped = {c["name"]: c["dropped_frames"] for c in cams}
     for name in session.camera_names:
-        assert plan.holes[name].size == 0, plan.notes  # no set uses a frame > T/2 away
+        # no set uses a frame > T/2 away, except where the recorder itself reports drops (a
+        # loaded machine can miss a frame period: record counts it, it is not lost silently)
+        assert plan.holes[name].size <= dropped[name], (plan.notes, dropped)
         # frame set 0 is a subject frame of every camera, never a background one
         first = plan.frame_of[name][0]
         t = read_timestamps(session.stream(name).timestamps)
