@@ -664,14 +664,19 @@ class FrameFusion:
         The thesis compares with the last accepted ellipse, so one bad early
         estimate can lock out every later good one; here the reference is the
         median major diameter of the last :data:`GATE_MEMORY` plausible
-        estimates, accepted or not, which follows the true size.
+        estimates, accepted or not, which follows the true size.  The
+        diameter compared is the section's mean diameter ``2 sqrt(a b)`` (the
+        equal-area circle's), not the major one: a section fitted to eight
+        tangent lines pins its size far better than its shape, and ``a``
+        alone swings by a quarter between frames of a small section while
+        its centre and plane stay right.
         """
         out = dict(ellipses)
         for j, e in ellipses.items():
             if e is None:
                 continue
             hist = self.diameters[j]
-            d = 2.0 * e.a
+            d = 2.0 * math.sqrt(e.a * e.b)
             if len(hist) >= 3 and abs(d / float(np.median(hist)) - 1.0) > self.gate_rel:
                 out[j] = None
             hist.append(d)
