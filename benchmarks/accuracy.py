@@ -187,14 +187,40 @@ def _fmt(v: float, w: int = 8) -> str:
     return f"{'—':>{w}}" if not math.isfinite(v) else f"{v:{w}.2f}"
 
 
-def static_table(cache: Path, variant: str, protocol: str, workers: int, summary: dict) -> None:
+def _per_row(values: np.ndarray, hold: int, col: str) -> np.ndarray:
+    """Each table row's value over its ``hold`` frames (NaN where none was estimated).
+
+    The median; for wrist roll, known only modulo 180 degrees (its estimates at
+    90 split between +90 and -89), the circular mean of the doubled angles.
+    """
+    rows = values.reshape(-1, hold)
+    out = np.full(rows.shape[0], math.nan)
+    for i, r in enumerate(rows):
+        ok = r[np.isfinite(r)]
+        if not ok.size:
+            continue
+        if col == "wrist_roll_deg":
+            t = np.radians(2.0 * ok)
+            m = math.degrees(math.atan2(np.sin(t).mean(), np.cos(t).mean())) / 2.0
+            out[i] = m if m > -90.0 else m + 180.0
+        else:
+            out[i] = float(np.median(ok))
+    return out
+
+
+def static_table(
+    cache: Path, variant: str, protocol: str, workers: int, summary: dict, hold: int = 1
+) -> None:
     col, name, rows = THESIS[protocol]
-    session = _session(cache, variant, protocol, None)
+    session = _session(cache, variant, protocol, None if hold == 1 else hold)
     truth = read_ground_truth(session / "ground_truth.csv")
-    real = truth.columns[col]
+    real = truth.columns[col][::hold]
     res = {
-        m: read_results(_process(session, m, workers)).columns[col] for m in ("thesis", "default")
+        m: _per_row(read_results(_process(session, m, workers)).columns[col], hold, col)
+        for m in ("thesis", "default")
     }
+    if hold > 1:
+        print(f"\n(each row: the median of {hold} frames of the held pose)")
     print(f"\n{name} — {col} [{variant}]")
     print(f"{'real':>8} {'thesis':>8} {'ours-T':>8} {'err-T':>8} {'ours':>8} {'err':>8}")
     for i, r in enumerate(real):
@@ -280,7 +306,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--protocols", default="yaw,pitch,roll,elbow,wrist,motion")
     ap.add_argument("--motion-frames", type=int, default=None, help="motion length (default 250)")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument(
+        "--hold", type=int, default=1,
+        help="frames per static table row (a held pose; each row reports their median); "
+        "1 = one frame per row, as the thesis' photographs",
+    )
     args = ap.parse_args(argv)
+    if args.hold < 1:
+        ap.error(f"--hold must be >= 1, got {args.hold}")
     args.cache.mkdir(parents=True, exist_ok=True)
     summary: dict = {}
     for variant in args.variants.split(","):
@@ -288,7 +321,7 @@ def main(argv: list[str] | None = None) -> int:
             if protocol == "motion":
                 motion_report(args.cache, variant, args.motion_frames, args.workers, summary)
             else:
-                static_table(args.cache, variant, protocol, args.workers, summary)
+                static_table(args.cache, variant, protocol, args.workers, summary, args.hold)
     print_summary(summary)
     return 0
 
