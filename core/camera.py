@@ -466,6 +466,25 @@ def _dlt(Rt: NDArray, xn: NDArray, use: NDArray) -> NDArray:
     return X
 
 
+def triangulate_normalized(cams: Sequence[Camera], xn: ArrayLike) -> NDArray:
+    """N-view DLT of points given in undistorted normalized coordinates.
+
+    Parameters
+    ----------
+    cams : sequence of V Camera
+        Cameras with extrinsics.
+    xn : (V, N, 2) array
+        ``K^-1``-normalized, undistorted image coordinates; NaN = not seen.
+
+    Returns
+    -------
+    (N, 3) array
+        World points; NaN where fewer than two views saw the point.
+    """
+    xn = _views(cams, xn)
+    return _dlt(_rt_stack(cams), xn, np.all(np.isfinite(xn), axis=2))
+
+
 def _reprojection_errors(cams: Sequence[Camera], X: NDArray, x: NDArray) -> NDArray:
     """(V, N) pixel distance between ``project(X)`` and ``x`` (with distortion)."""
     return np.stack(

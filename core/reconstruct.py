@@ -61,6 +61,7 @@ from limbscope.core.camera import (
     Rig,
     epipolar_lines,
     fundamental_matrix,
+    triangulate_normalized,
     triangulate_robust,
 )
 from limbscope.core.ellipse import (
@@ -547,7 +548,8 @@ def _midpoint_bias(cams: Sequence[Camera], e: JointEllipse) -> float:
 
     All views at once: :func:`silhouette_points` per view, the midpoint in
     undistorted normalized coordinates (what :func:`joint_centres` takes, so
-    the lens distortion cancels), the N-view DLT of :func:`triangulate`.
+    the lens distortion cancels), the N-view DLT of
+    :func:`~limbscope.core.camera.triangulate_normalized`.
     """
     u, v = e.major, _cross(e.normal, e.major)
     apex = np.array([cam.centre for cam in cams]) - e.centre  # (V, 3)
@@ -557,24 +559,14 @@ def _midpoint_bias(cams: Sequence[Camera], e: JointEllipse) -> float:
         return float("nan")  # a camera inside the cylinder
     t = np.arctan2(o[:, 1], o[:, 0])[:, None] + np.array([1.0, -1.0]) * np.arccos(1.0 / r)[:, None]
     q = e.centre + (e.a * np.cos(t))[..., None] * u + (e.b * np.sin(t))[..., None] * v  # (V, 2, 3)
-    Rt = _extrinsics(cams)  # (V, 3, 4)
-    Xc = np.einsum("vij,vkj->vki", Rt[:, :, :3], q) + Rt[:, None, :, 3]
+    Xc = np.einsum("vij,vkj->vki", np.stack([cam.R for cam in cams]), q) + np.stack(
+        [cam.t for cam in cams])[:, None, :]  # (V, 2, 3) in each camera's frame
     use = np.all(Xc[..., 2] > 0.0, axis=1)  # both points in front of the camera
     if use.sum() < 2:
         return float("nan")
     xn = np.mean(Xc[use, :, :2] / Xc[use, :, 2:3], axis=1)  # (V, 2) midpoints, eq. 4.7
-    P = Rt[use]
-    A = np.concatenate([xn[:, :1] * P[:, 2] - P[:, 0], xn[:, 1:] * P[:, 2] - P[:, 1]])
-    A /= np.linalg.norm(A, axis=1, keepdims=True)  # every view weighs the same, as triangulate
-    Xh = np.linalg.eigh(A.T @ A)[1][:, 0]
-    if abs(Xh[3]) < 1e-12:
-        return float("nan")
-    return float((Xh[:3] / Xh[3] - e.centre) @ e.normal)
-
-
-def _extrinsics(cams: Sequence[Camera]) -> NDArray:
-    """(V, 3, 4) ``[R | t]`` of the cameras."""
-    return np.stack([np.hstack([cam.R, cam.t[:, None]]) for cam in cams])
+    X = triangulate_normalized([c for c, u in zip(cams, use, strict=True) if u], xn[:, None, :])
+    return float((X[0] - e.centre) @ e.normal)
 
 
 # --------------------------------------------------------------------- gate
