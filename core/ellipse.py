@@ -373,45 +373,11 @@ def _residuals_jacobian(p: NDArray, points: NDArray, lines: NDArray) -> tuple[ND
     Parameters ``p = (X_c, Y_c, log a, log b, phi)``; residuals as
     :func:`point_residuals` (Sampson ``f / (2 |g|)`` with
     ``f = u1^2/a^2 + u2^2/b^2 - 1``, ``g = (u1/a^2, u2/b^2)``) and
-    :func:`tangent_residuals` (``|d| - h``, ``h^2 = a^2 (n.u)^2 + b^2 (n.v)^2``).
-    Written with scalars and preallocated arrays: it is the inner loop.
+    :func:`tangent_residuals` (``|d| - h``, ``h^2 = a^2 (n.u)^2 + b^2 (n.v)^2``);
+    one row of :func:`_residuals_jacobian_batch`.
     """
-    cx, cy = p[0], p[1]
-    a2 = math.exp(2 * min(max(p[2], -30.0), 30.0))
-    b2 = math.exp(2 * min(max(p[3], -30.0), 30.0))
-    c, s = math.cos(p[4]), math.sin(p[4])
-    n_p, n_l = len(points), len(lines)
-    r = np.empty(n_p + n_l)
-    J = np.empty((n_p + n_l, 5))
-    if n_p:
-        wx, wy = points[:, 0] - cx, points[:, 1] - cy
-        u1, u2 = wx * c + wy * s, -wx * s + wy * c
-        g1, g2 = u1 / a2, u2 / b2
-        f = u1 * g1 + u2 * g2 - 1.0
-        G = np.maximum(np.sqrt(g1 * g1 + g2 * g2), 1e-300)
-        r[:n_p] = f / (2 * G)
-        h1, h2 = u1 / (a2 * a2), u2 / (b2 * b2)
-        q = f / (2 * G)  # d r = (d f - q d(G^2)) / (2 G)
-        k = 1.0 / (2 * G)
-        J[:n_p, 0] = k * (-2 * (g1 * c - g2 * s) + q * 2 * (h1 * c - h2 * s) / G)
-        J[:n_p, 1] = k * (-2 * (g1 * s + g2 * c) + q * 2 * (h1 * s + h2 * c) / G)
-        J[:n_p, 2] = k * (-2 * u1 * g1 + q * 4 * u1 * h1 / G)
-        J[:n_p, 3] = k * (-2 * u2 * g2 + q * 4 * u2 * h2 / G)
-        uu = 2 * u1 * u2
-        J[:n_p, 4] = k * (uu * (1 / a2 - 1 / b2) - q * uu * (1 / a2**2 - 1 / b2**2) / G)
-    if n_l:
-        nx, ny = lines[:, 0], lines[:, 1]
-        d = nx * cx + ny * cy + lines[:, 2]
-        nu, nv = nx * c + ny * s, -nx * s + ny * c
-        h = np.maximum(np.sqrt(a2 * nu * nu + b2 * nv * nv), 1e-300)
-        r[n_p:] = np.abs(d) - h
-        sd = np.where(d >= 0, 1.0, -1.0)
-        J[n_p:, 0] = sd * nx
-        J[n_p:, 1] = sd * ny
-        J[n_p:, 2] = -a2 * nu * nu / h
-        J[n_p:, 3] = -b2 * nv * nv / h
-        J[n_p:, 4] = -(a2 - b2) * nu * nv / h
-    return r, J
+    r, J = _residuals_jacobian_batch(np.asarray(p, dtype=np.float64)[None, :], points, lines)
+    return r[0], J[0]
 
 
 def _residuals_jacobian_batch(P: NDArray, points: NDArray,
