@@ -138,7 +138,7 @@ def _first_frame(path: Path) -> tuple[NDArray, float | None]:
             raise VideoError(f"first frame cannot be decoded (corrupt video; header claims "
                              f"{int(reported)} frames)", path)
         raise VideoError("video contains no frames", path)
-    return _as_bgr(image, path), (float(fps) if fps and np.isfinite(fps) and fps > 0 else None)
+    return as_bgr(image, path), (float(fps) if fps and np.isfinite(fps) and fps > 0 else None)
 
 
 @functools.lru_cache(maxsize=256)
@@ -178,7 +178,7 @@ def _stat(p: Path) -> os.stat_result:
         raise VideoError("video file not found", p) from None
 
 
-def _as_bgr(image: NDArray, path: Path) -> NDArray:
+def as_bgr(image: NDArray, path: Path) -> NDArray:
     """Return a BGR ``uint8 (H, W, 3)`` image (grey and BGRA are converted)."""
     if image.dtype != np.uint8:
         if image.dtype == np.uint16:
@@ -216,7 +216,7 @@ def _video_frames(path: Path, indices: Sequence[int]) -> Iterator[NDArray | None
                 raise VideoError(f"frame {i} cannot be decoded (video ended early or is corrupt)",
                                  path)
             pos += 1
-            last, last_index = _as_bgr(image, path), i
+            last, last_index = as_bgr(image, path), i
             yield last
     finally:
         cap.release()
@@ -309,7 +309,7 @@ def _read_image(path: Path, folder: Path) -> NDArray:
     image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if image is None:
         raise VideoError(f"image {path.name!r} cannot be decoded (corrupt or not an image)", folder)
-    return _as_bgr(image, path)
+    return as_bgr(image, path)
 
 
 def _image_frames(folder: ImageFolder, indices: Iterable[int],

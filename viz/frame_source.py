@@ -37,7 +37,7 @@ import cv2
 import numpy as np
 from limbscope.core.errors import VideoError
 from limbscope.core.session import iter_camera_frames, sync_plan
-from limbscope.core.video import count_video_frames, read_frames
+from limbscope.core.video import as_bgr, count_video_frames, read_frames
 from numpy.typing import NDArray
 
 __all__ = ["FrameSource", "INTRA_ONLY_FOURCCS", "full_resolution", "warm_frame_counts"]
@@ -61,17 +61,6 @@ GRAB_AHEAD = 8
 def _fourcc(cap: cv2.VideoCapture) -> str:
     code = int(cap.get(cv2.CAP_PROP_FOURCC)) & 0xFFFFFFFF
     return code.to_bytes(4, "little").decode("latin-1").upper()
-
-
-def _bgr(image: NDArray) -> NDArray:
-    """BGR ``uint8 (H, W, 3)`` from what OpenCV decoded (grey and BGRA converted)."""
-    if image.dtype == np.uint16:
-        image = (image >> 8).astype(np.uint8)
-    if image.ndim == 2:
-        return cv2.cvtColor(image, cv2.COLOR_GRAY2BGR)
-    if image.shape[2] == 4:
-        return cv2.cvtColor(image, cv2.COLOR_BGRA2BGR)
-    return image
 
 
 def warm_frame_counts(session: Any) -> None:
@@ -145,7 +134,7 @@ class _Reader:
             raise VideoError(f"frame {i} cannot be decoded (video ended early or is corrupt)",
                              self.source)
         self.pos = i + 1
-        return _bgr(img)
+        return as_bgr(img, self.source)
 
     def _read_in_order(self, i: int) -> NDArray:
         if self._seq is None or self._seq[0] > i:
