@@ -161,9 +161,10 @@ def _outer_circle(win: NDArray, toward: NDArray, up: int = 8) -> NDArray | None:
     A circle is the exact model for a ball (its perspective image is an ellipse
     elongated by about ``(r / d)**2``, 0.01 px here), so the fit is unbiased for real
     spherical markers whatever hides the other side.  It is not for an outline that
-    is not round: the phantom's coarse 16x12 LED mesh is pointed toward its poles
-    (on the wand axis), 1.4 % of the radius, and the centre comes out that much
-    outward; see docs/calibration-notes.md.
+    is not round: a coarse 16x12-facet sphere (the phantom's LEDs until it
+    switched to 64x48) is pointed toward its poles (on the wand axis), 1.4 % of
+    the radius, and the centre comes out that much outward; see
+    docs/calibration-notes.md.
 
     Returns None when the blob is too small (radius < 1.5 px) for a fit.
     """
