@@ -23,6 +23,13 @@ A measure is flagged *reduced* when it falls short of the normative value by
 more than ``FLAG_TOLERANCE_DEG`` (10 degrees: the ROM error the thesis, section
 5.3.5, reports as acceptable for musculoskeletal examination).  Flags only
 mean something for movements the protocol asked for.
+
+A gap in an angle series (frames the engine could not estimate) can hide the
+movement's extreme: the measured maximum is then only a lower bound of the
+true one (the minimum an upper bound).  :func:`extreme_at_gap` tells when a
+gap adjoins a measured value within the flag tolerance of the extreme; a
+"reduced" verdict is then not conclusive (a "within norm" verdict stays valid:
+the true extreme can only lie further out).
 """
 
 from __future__ import annotations
@@ -31,6 +38,9 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
 
 FLAG_TOLERANCE_DEG = 10.0
 #: Bone-length change between visits worth a second look: half an inch, the
@@ -92,6 +102,36 @@ class Measure:
         if self.better == "higher":
             return value < self.normal - FLAG_TOLERANCE_DEG
         return value > self.normal + FLAG_TOLERANCE_DEG
+
+
+def extreme_at_gap(series: ArrayLike, endpoint: str,
+                   tolerance: float = FLAG_TOLERANCE_DEG) -> bool:
+    """Whether the ``endpoint`` ("min", "max" or "range") of ``series`` may lie in a gap.
+
+    True when some measured value next to a gap (a run of NaN, at either end
+    of the series too) is within ``tolerance`` of the measured extreme: the
+    movement was near its extreme when the estimate was lost, so the true
+    extreme may lie beyond the measured one by more than the tolerance.
+    False for a series without gaps or without any measured value.
+    """
+    y = np.asarray(series, dtype=float)
+    ok = np.isfinite(y)
+    if not ok.any() or ok.all():
+        return False
+    gap = ~ok
+    edge = np.zeros_like(ok)
+    edge[:-1] |= gap[1:]
+    edge[1:] |= gap[:-1]
+    near = y[edge & ok]
+    hi = bool(np.any(near >= np.max(y[ok]) - tolerance))
+    lo = bool(np.any(near <= np.min(y[ok]) + tolerance))
+    if endpoint == "max":
+        return hi
+    if endpoint == "min":
+        return lo
+    if endpoint == "range":
+        return hi or lo
+    raise ValueError(f"Invalid endpoint {endpoint!r}. Allowed values are min, max, range.")
 
 
 MEASURES: tuple[Measure, ...] = (

@@ -15,14 +15,18 @@ from limbscope.reports.clinical import (
     SOURCES,
     bone_checks,
     bone_stats,
+    extreme_at_gap,
 )
 from limbscope.reports.model import ReportImage, SessionReportData, VisitInfo
 from limbscope.reports.plots import runs, time_series
 from limbscope.reports.styles import CONTENT_WIDTH, esc, num, para, table
+from numpy.typing import NDArray
 from reportlab.lib.units import mm
 from reportlab.platypus import Flowable, Image, KeepTogether, Spacer, Table
 
 CM_PER_INCH = 2.54
+#: ROM-table flag of a reduction whose extreme may lie in a gap of the series.
+GAP_FLAG = "gap at extreme"
 JOINT_NAMES = ("shoulder", "elbow", "wrist")
 ANGLE_TITLES = {
     "shoulder_yaw_deg": "Shoulder yaw (thesis eq. 5.1)",
@@ -62,8 +66,14 @@ def header(visit: VisitInfo, title: str, report_version: str) -> list[Flowable]:
     return [para(esc(title), "title"), t]
 
 
-def rom_table(summary: Mapping[str, Any]) -> list[Flowable]:
-    """Clinical measures with normative ranges and flags."""
+def rom_table(summary: Mapping[str, Any],
+              angles: Mapping[str, NDArray[np.float64]] | None = None) -> list[Flowable]:
+    """Clinical measures with normative ranges and flags.
+
+    With the angle series (``angles``), a reduction whose extreme may lie in a
+    gap of the series (:func:`~limbscope.reports.clinical.extreme_at_gap`) is
+    shown as "gap at extreme" instead of "REDUCED": the data cannot tell.
+    """
     rom = summary.get("rom", {})
     rows: list[list[Any]] = [["Measure", "Thesis DoF", "Measured", "Normative", "Source", "Flag"]]
     flagged = []
@@ -71,6 +81,10 @@ def rom_table(summary: Mapping[str, Any]) -> list[Flowable]:
         value = m.value(rom)
         red = m.reduced(value)
         flag = {True: "REDUCED", False: "within norm", None: "-"}[red]
+        # m.endpoint is the raw column's endpoint (the sign only turns it into the measure)
+        if red and angles is not None and m.column in angles \
+                and extreme_at_gap(angles[m.column], m.endpoint):
+            red, flag = False, GAP_FLAG
         if value is None:
             flag = "not measured"
         if red:
@@ -86,7 +100,10 @@ def rom_table(summary: Mapping[str, Any]) -> list[Flowable]:
         "a flag only means something for a movement the protocol asked for. Elbow flexion is "
         "compared with the active norm (135). Shoulder flexion/extension come from the "
         "sagittal projection (pitch) and hold while the humerus moves near the sagittal "
-        "plane; rotation is compared as an arc because the roll zero depends on arm position.",
+        "plane; rotation is compared as an arc because the roll zero depends on arm position. "
+        f"{GAP_FLAG}: short of the norm, but the recording has a gap where the movement was "
+        "near its measured extreme, so the true extreme may lie in the gap and a reduction "
+        "cannot be concluded; re-record or review the gap.",
         "small")
     return [para("Range of motion", "h2"), t, Spacer(1, 1 * mm), note]
 

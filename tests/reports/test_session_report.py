@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import re
@@ -12,6 +13,7 @@ import pytest
 from limbscope.app.cli import main
 from limbscope.core.errors import LimbscopeError
 from limbscope.core.kinematics import ANGLE_COLUMNS
+from limbscope.reports.clinical import extreme_at_gap
 from pypdf import PdfReader
 
 GAPS = [(30, 40, "wrist"), (70, 72, "elbow"), (100, 101, "shoulder")]
@@ -26,28 +28,61 @@ def one(v):
     return "0.0" if text == "-0.0" else text
 
 
-def expected_measures(rom):
-    """Clinical values and flags derived by hand from FORMATS.md + thesis chapter 3 norms."""
+def near_gap(series, end):
+    """Whether a value next to a gap is within 10 deg of the series' ``end`` (min/max/range)."""
+    vals = [v for v in series if v == v]
+    top, bottom = max(vals), min(vals)
+    hit = set()
+    for i, v in enumerate(series):
+        if v != v:
+            continue
+        if (i > 0 and series[i - 1] != series[i - 1]) or (
+                i + 1 < len(series) and series[i + 1] != series[i + 1]):
+            hit |= {"max"} if v >= top - 10 else set()
+            hit |= {"min"} if v <= bottom + 10 else set()
+    return bool(hit) if end == "range" else end in hit
+
+
+def expected_measures(rom, series):
+    """Clinical values and flags derived by hand from FORMATS.md + thesis chapter 3 norms.
+
+    A reduction whose extreme lies next to a gap of the angle series is not
+    conclusive ("gap at extreme").
+    """
     flex, yaw = rom["elbow_flexion_deg"], rom["shoulder_yaw_deg"]
     wrist, pitch, roll = rom["wrist_roll_deg"], rom["shoulder_pitch_deg"], rom["shoulder_roll_deg"]
-    below = lambda v, norm: "REDUCED" if v < norm - 10 else "within norm"  # noqa: E731
+
+    def below(v, norm, col, end):
+        if v >= norm - 10:
+            return "within norm"
+        return "gap at extreme" if near_gap(series[col], end) else "REDUCED"
+
     return [
         ("elbow pitch: max elbow_flexion_deg", flex["max"], "0-150 passive, 0-135 active",
-         "hall2005", below(flex["max"], 135)),
+         "hall2005", below(flex["max"], 135, "elbow_flexion_deg", "max")),
         ("elbow pitch: min elbow_flexion_deg", flex["min"], "0 (full extension)", "hall2005",
-         "REDUCED" if flex["min"] > 10 else "within norm"),
-        ("wrist roll: max wrist_roll_deg", wrist["max"], "80", "hall2005", below(wrist["max"], 80)),
+         "within norm" if flex["min"] <= 10 else
+         "gap at extreme" if near_gap(series["elbow_flexion_deg"], "min") else "REDUCED"),
+        ("wrist roll: max wrist_roll_deg", wrist["max"], "80", "hall2005",
+         below(wrist["max"], 80, "wrist_roll_deg", "max")),
         ("wrist roll: -min wrist_roll_deg", -wrist["min"], "80", "hall2005",
-         below(-wrist["min"], 80)),
+         below(-wrist["min"], 80, "wrist_roll_deg", "min")),
         ("shoulder pitch: max + 90", pitch["max"] + 90, "165-180", "hall2005",
-         below(pitch["max"] + 90, 165)),
+         below(pitch["max"] + 90, 165, "shoulder_pitch_deg", "max")),
         ("shoulder pitch: -(min + 90)", -(pitch["min"] + 90), "35-60", "hall2005",
-         below(-(pitch["min"] + 90), 35)),
+         below(-(pitch["min"] + 90), 35, "shoulder_pitch_deg", "min")),
         ("shoulder yaw: max", yaw["max"], "none in source", "-", "-"),
         ("shoulder yaw: -min", -yaw["min"], "none in source", "-", "-"),
         ("shoulder roll: range", roll["range"], "90 + 70 = 160", "hall2005",
-         below(roll["range"], 160)),
+         below(roll["range"], 160, "shoulder_roll_deg", "range")),
     ]
+
+
+def angle_series(session):
+    """The angle columns of the session's kinematics.csv, NaN for empty cells."""
+    with open(session / "results" / "kinematics.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    return {col: [float(r[col]) if r[col] else float("nan") for r in rows] for col in ANGLE_COLUMNS}
 
 
 @pytest.fixture
@@ -62,7 +97,7 @@ def report(tmp_path, processed_session, monkeypatch):
 
 
 def test_report_text_matches_summary(report):
-    _, out, summary = report
+    session, out, summary = report
     text = pdf_text(out)
     assert "Patient P0042 Side right" in text
     assert "Recorded 2026-12-14 10:30" in text and "Protocol thesis motion" in text
@@ -73,7 +108,8 @@ def test_report_text_matches_summary(report):
         row = f"{col} {one(r['min'])} {one(r['max'])} {one(r['range'])} {r['n']} / 120"
         assert row in text, row
     reduced = 0
-    for dof, value, normal, source, flag in expected_measures(summary["rom"]):
+    series = angle_series(session)
+    for dof, value, normal, source, flag in expected_measures(summary["rom"], series):
         row = f"{dof} {one(value)} {normal} {source} {flag}"
         assert row in text, row
         reduced += flag == "REDUCED"
@@ -93,10 +129,11 @@ def test_report_text_matches_summary(report):
     assert "max flexion, frame" in text
 
 
-def test_flags_cover_both_outcomes(report):
-    _, _, summary = report
-    flags = {flag for *_, flag in expected_measures(summary["rom"])}
-    assert {"REDUCED", "within norm"} <= flags  # the fixture exercises both
+def test_flags_cover_every_outcome(report):
+    session, _, summary = report
+    flags = {flag for *_, flag in expected_measures(summary["rom"], angle_series(session))}
+    # the fixture exercises all three (its shoulder gap sits at the pitch maximum)
+    assert {"REDUCED", "within norm", "gap at extreme"} <= flags
 
 
 def test_report_is_deterministic_and_private(report, tmp_path):
@@ -202,3 +239,23 @@ def test_snapshot_frames(tmp_path, synthetic_results):
     flex = res.columns["elbow_flexion_deg"]
     assert flex[rows["max flexion"]] == np.nanmax(flex)
     assert flex[rows["max extension"]] == np.nanmin(flex)
+
+
+@pytest.mark.parametrize(
+    ("series", "endpoint", "expected"),
+    [
+        ([10, 50, 90, None, None, 40], "max", True),  # lost right after the peak
+        ([10, 50, 90, None, None, 40], "min", False),  # 40 next to the gap is 30 above the min
+        ([10, 50, 90, 60, None, 40], "max", False),  # 60 and 40 border the gap: far below 90
+        ([None, 15, 50, 90], "min", True),  # a leading gap next to a value near the min
+        ([None, 15, 50, 90], "range", True),
+        ([5, 50, 90, 60, 40, None], "range", False),  # trailing gap beside 40: mid-range
+        ([10, 50, 90, 60, 40], "max", False),  # no gap at all
+        ([None, None], "max", False),  # nothing measured
+        ([10, 50, 90, 82, None, 40], "max", True),  # 82 is within the 10 deg tolerance of 90
+        ([10, 50, 90, 79, None, 40], "max", False),  # 79 is not
+    ],
+)
+def test_extreme_at_gap(series, endpoint, expected):
+    y = [float("nan") if v is None else v for v in series]
+    assert extreme_at_gap(y, endpoint) is expected
