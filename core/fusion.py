@@ -63,8 +63,11 @@ OUTLIER_PX_REF = 10.0
 #: the shoulder girdle's own excursion in the ROM protocols plus noise.
 SHOULDER_WANDER_M = 0.10
 #: Relative change of the upper-arm or forearm length (centre to centre) that
-#: marks a joint centre as wrong.
-SEGMENT_LENGTH_TOL = 0.25
+#: marks a joint centre as wrong.  Segments are rigid; accepted joint centres
+#: scatter about 1-1.5 cm each (phantom benchmark, median error), i.e. about 7 %
+#: of a 27 cm segment length in their difference, so 15 % is about two sigma.
+#: (25 % let through elbows 7 cm off the truth.)
+SEGMENT_LENGTH_TOL = 0.15
 #: How many limb half-widths (plus the outlier threshold) a joint centre may
 #: project from a view's medial line before that view contradicts it.
 SILHOUETTE_MARGIN = 2.0
@@ -411,20 +414,30 @@ class FrameFusion:
         ellipses = self._known_shape_fallback(rec, points, ellipses, known)
         ellipses = self._refine_with_axes(observations, ellipses)
         centres = {j: (None if e is None else e.centre) for j, e in ellipses.items()}
-        for j in self._implausible(centres) | self._off_silhouette(observations, centres):
+        measured_by = {j: len(rec.views.get(j, ())) for j in JOINTS}
+        off = self._off_silhouette(observations, centres, measured_by)
+        for j in self._implausible(centres) | off:
             ellipses[j] = None  # a gap rather than a wrong value
         return self._gate(ellipses)
 
     def _off_silhouette(
-        self, observations: Mapping[str, ViewObservation], centres: Mapping[str, NDArray | None]
+        self,
+        observations: Mapping[str, ViewObservation],
+        centres: Mapping[str, NDArray | None],
+        measured_by: Mapping[str, int] | None = None,
     ) -> set[str]:
-        """Joints whose 3D centre projects off the arm in some view.
+        """Joints whose 3D centre projects off the arm in other views.
 
         Two views can always be triangulated, right or wrong; every other view
         that sees the arm checks the result: the centre must project within
         :data:`SILHOUETTE_MARGIN` limb half-widths of that view's medial line.
+        One contradicting view rejects a centre that fewer than three views
+        measured (``measured_by``, default 2); a centre three or more views
+        agree on takes two contradicting views, since a single view's
+        silhouette can be cut short near the joint (by the head removal or the
+        torso) while the joint itself is right.
         """
-        bad: set[str] = set()
+        votes: dict[str, int] = dict.fromkeys(centres, 0)
         for cam in self.rig:
             obs = observations.get(cam.name)
             if obs is None or obs.medial.shape[0] < 2:
@@ -435,7 +448,7 @@ class FrameFusion:
             limit = SILHOUETTE_MARGIN * float(np.median(widths)) + self.outlier_px
             seg_a, seg_b = obs.medial[:-1], obs.medial[1:]
             for j, c in centres.items():
-                if c is None or j in bad:
+                if c is None:
                     continue
                 x = cam.project(np.asarray(c)[None, :])[0]
                 if not np.all(np.isfinite(x)):
@@ -449,8 +462,9 @@ class FrameFusion:
                 )
                 dist = float(np.min(np.linalg.norm(seg_a + t[:, None] * d - x, axis=1)))
                 if dist > limit:
-                    bad.add(j)
-        return bad
+                    votes[j] += 1
+        need = {j: (2 if (measured_by or {}).get(j, 2) >= 3 else 1) for j in centres}
+        return {j for j, v in votes.items() if v >= need[j]}
 
     def _learn_shapes(
         self, rec: JointReconstruction, ellipses: Mapping[str, JointEllipse | None]
