@@ -1,4 +1,4 @@
-"""The review workstation window (PySide6 + pyvistaqt; the optional ``gui`` extra).
+"""The review workstation window (PySide6 + VTK's Qt widget; the optional ``gui`` extra).
 
 Layout, as in ``viz.screenshot.WindowLayout``: the interactive 3D scene top
 left, the camera views with overlays top right, the six angle plots
@@ -29,19 +29,22 @@ from numpy.typing import NDArray
 
 try:
     from PySide6 import QtCore, QtGui, QtWidgets
-    from pyvistaqt import QtInteractor
 except ImportError as exc:  # the optional extra is missing
     raise LimbscopeError(
         f"the workstation needs the GUI extra ({exc.name} is not installed): "
         "pip install 'limbscope[gui]'"
     ) from None
-
 from limbscope.app.review_model import ReviewModel, open_review
 from limbscope.viz.frame_source import FrameSource
 from limbscope.viz.overlays import OverlayStyle, blank_view, draw_overlays
 from limbscope.viz.plots import AnglePlots
 from limbscope.viz.review_data import ANGLE_COLUMNS, BONES, JOINTS
 from limbscope.viz.scene import ReviewScene, SceneStyle
+
+# VTK's own Qt widget (it binds to the PySide6 imported above), not pyvistaqt: pyvistaqt imports
+# pyvista.plotting and with it matplotlib, about 2 s of launch; the scene is plain VTK (viz.scene)
+from vtkmodules.qt.QVTKRenderWindowInteractor import QVTKRenderWindowInteractor
+from vtkmodules.vtkInteractionStyle import vtkInteractorStyleTrackballCamera
 
 __all__ = ["Workstation", "run_workstation"]
 
@@ -243,15 +246,22 @@ class Workstation(QtWidgets.QMainWindow):
     # ------------------------------------------------------------------ layout
     def _build_ui(self) -> None:
         self.setWindowTitle("limbscope review")
-        # No anti-aliasing (pyvista's 8x MSAA, or FXAA, doubles a software-GL render) and no
-        # periodic re-render: the scene renders when the frame or the view changes.
-        self.plotter = QtInteractor(self, multi_samples=0, auto_update=False)
-        # Its own native window: a QOpenGLWidget in the main window's widget tree makes Qt
-        # compose the WHOLE window with OpenGL on every repaint of any widget (a full-window
-        # software-GL pass per frame change); native, the camera views and plots repaint as
-        # plain raster regions and only the 3D view goes through GL.
-        self.plotter.setAttribute(QtCore.Qt.WidgetAttribute.WA_NativeWindow)
-        self.plotter.interactor.installEventFilter(self)
+        # VTK's QWidget-based interactor is its own native window: a QOpenGLWidget in the main
+        # window's widget tree makes Qt compose the WHOLE window with OpenGL on every repaint of
+        # any widget (a full-window software-GL pass per frame change); native, the camera views
+        # and plots repaint as plain raster regions and only the 3D view goes through GL.
+        self.view3d = QVTKRenderWindowInteractor(self)
+        self.render_window = self.view3d.GetRenderWindow()
+        # No anti-aliasing (MSAA or FXAA doubles a software-GL render) and no periodic
+        # re-render: the scene renders when the frame or the view changes.
+        self.render_window.SetMultiSamples(0)
+        style = vtkInteractorStyleTrackballCamera()
+        # VTK's one-letter keys (e quits, w wireframe, s surface ...) are not this window's:
+        # an observer on the style's CharEvent replaces its default key handling
+        style.AddObserver("CharEvent", lambda *_: None)
+        self.view3d.SetInteractorStyle(style)
+        self.view3d.Initialize()
+        self.view3d.installEventFilter(self)
         self.camera_grid = QtWidgets.QWidget(self)
         self.camera_layout = QtWidgets.QGridLayout(self.camera_grid)
         self.camera_layout.setContentsMargins(0, 0, 0, 0)
@@ -267,7 +277,7 @@ class Workstation(QtWidgets.QMainWindow):
             QtWidgets.QSizePolicy.Policy.Ignored, QtWidgets.QSizePolicy.Policy.Ignored
         )
         top = QtWidgets.QSplitter(QtCore.Qt.Orientation.Horizontal)
-        top.addWidget(self.plotter.interactor)
+        top.addWidget(self.view3d)
         top.addWidget(self.camera_grid)
         top.setSizes([550, 450])
         bottom = QtWidgets.QSplitter(QtCore.Qt.Orientation.Horizontal)
@@ -328,7 +338,7 @@ class Workstation(QtWidgets.QMainWindow):
         act.triggered.connect(self.close)
         view_menu = self.menuBar().addMenu("&View")
         act = view_menu.addAction("Show the whole &rig")
-        act.triggered.connect(lambda: (self.scene.view_whole_rig(), self.plotter.render()))
+        act.triggered.connect(lambda: (self.scene.view_whole_rig(), self.scene.render()))
         self.ghosts_action = view_menu.addAction("&Ghosts of frames -5, +5")
         self.truth_action = view_menu.addAction("Phantom ground &truth")
         for a, key in ((self.ghosts_action, "ghosts"), (self.truth_action, "truth")):
@@ -339,7 +349,7 @@ class Workstation(QtWidgets.QMainWindow):
         act.setShortcut(QtGui.QKeySequence("E"))
         act.triggered.connect(self.show_engine_2d)
         act = view_menu.addAction("&Reset 3D view")
-        act.triggered.connect(lambda: (self.scene.reset_view(), self.plotter.render()))
+        act.triggered.connect(lambda: (self.scene.reset_view(), self.scene.render()))
 
         help_menu = self.menuBar().addMenu("&Help")
         help_menu.addAction("&Keys and mouse").triggered.connect(self._show_keys)
@@ -363,12 +373,13 @@ class Workstation(QtWidgets.QMainWindow):
         self._pending.clear()
         self._observations, self._observations_frame = {}, None
         self.model = model
-        self.plotter.clear_actors()  # keeps the lights (clear() removes them)
+        if self.scene is not None:
+            self.scene.close()  # removes the old session's renderer from the window
         self.scene = ReviewScene(
             model.data,
             model.rig,
             truth=model.truth,
-            plotter=self.plotter,
+            render_window=self.render_window,
             style=SceneStyle(ghosts=(-5, 5)),
         )
         self.frames = None
@@ -446,7 +457,7 @@ class Workstation(QtWidgets.QMainWindow):
         t0 = time.perf_counter()
         m = self.model
         g = self.scene.set_frame(row)
-        self.plotter.render()
+        self.scene.render()
         for w, v in ((self.slider, row), (self.jump_box, g.frame)):
             w.blockSignals(True)
             w.setValue(v)
@@ -583,7 +594,7 @@ class Workstation(QtWidgets.QMainWindow):
 
     def _set_layer(self, key: str, on: bool) -> None:
         self.scene.set_layers(**{key: on})
-        self.plotter.render()
+        self.scene.render()
 
     def show_engine_2d(self) -> None:
         """Re-run the engine's 2D stage on the current frame and overlay it (until it changes)."""
@@ -690,7 +701,7 @@ class Workstation(QtWidgets.QMainWindow):
         """Save the window as shown (3D view included) to a PNG."""
         from limbscope.viz.screenshot import write_png
 
-        self.plotter.render()
+        self.scene.render()
         img = self.grab().toImage().convertToFormat(QtGui.QImage.Format.Format_RGB888)
         w, h = img.width(), img.height()
         arr = np.frombuffer(img.constBits(), np.uint8).reshape(h, img.bytesPerLine())[:, : 3 * w]
@@ -719,7 +730,9 @@ class Workstation(QtWidgets.QMainWindow):
             self.frames.close()
         if self.model is not None:
             self.model.disconnect(self._on_row)
-        self.plotter.close()
+        if self.scene is not None:
+            self.scene.close()
+        self.view3d.Finalize()
         super().closeEvent(ev)
 
 

@@ -1,10 +1,15 @@
 """The 3D review scene: bones, joint cross-sections, cameras and floor for one frame.
 
 ``ReviewScene`` builds every actor once and ``set_frame`` only moves them
-(bone actors get a new ``user_matrix``, ring and axis polylines get new
-points in place), so stepping through a session costs one render.  It drives
-any pyvista ``Plotter``: an off-screen one (screenshots, reports, tests) or
-the Qt ``QtInteractor`` of the workstation, which is a ``Plotter`` subclass.
+(bone actors get a new user matrix, ring and axis polylines get new points
+in place), so stepping through a session costs one render.  It draws into a
+VTK render window: an off-screen one it owns (screenshots, reports, tests)
+or the workstation's Qt one (``render_window``), to which it adds its own
+renderer.
+
+The scene is built from ``vtkmodules`` classes directly, not pyvista:
+``pyvista.plotting`` imports matplotlib (``pyplot`` included) at import
+time, about 2 s of the workstation's launch for nothing the scene uses.
 
 Bones follow FORMATS.md "Bone ends" (thesis 4.9): the humerus from the
 humeral head to the olecranon point, the radius from the elbow centre to the
@@ -16,13 +21,17 @@ with their major axes.
 from __future__ import annotations
 
 import math
+import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pyvista as pv
+
+# the OpenGL and FreeType modules register the render window and text implementations
+import vtkmodules.vtkRenderingFreeType  # noqa: F401
+import vtkmodules.vtkRenderingOpenGL2  # noqa: F401
 from limbscope.viz.review_data import (
     BONE_COLOUR,
     BONES,
@@ -37,12 +46,31 @@ from limbscope.viz.review_data import (
     gap_reason,
 )
 from numpy.typing import NDArray
+from vtkmodules.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray, vtk_to_numpy
+from vtkmodules.vtkCommonCore import vtkPoints
+from vtkmodules.vtkCommonDataModel import vtkCellArray, vtkPolyData
+from vtkmodules.vtkCommonMath import vtkMatrix4x4
+from vtkmodules.vtkFiltersSources import vtkArrowSource, vtkSphereSource
+from vtkmodules.vtkRenderingCore import (
+    vtkActor,
+    vtkBillboardTextActor3D,
+    vtkLightKit,
+    vtkPolyDataMapper,
+    vtkRenderer,
+    vtkRenderWindow,
+    vtkTextActor,
+    vtkWindowToImageFilter,
+)
 
-# The two VTK classes used here, from their module: ``import vtk`` (what ``viz._vtk`` does)
-# loads every VTK module, about 0.4 s more at the workstation's launch.
-from vtkmodules.vtkRenderingCore import vtkBillboardTextActor3D, vtkTextActor
-
-__all__ = ["SceneStyle", "ReviewScene", "bone_mesh", "ring_points", "frustum_lines"]
+__all__ = [
+    "SceneStyle",
+    "ReviewScene",
+    "PolyLine",
+    "actor_matrix",
+    "bone_mesh",
+    "ring_points",
+    "frustum_lines",
+]
 
 RING_POINTS = 72
 # Bone shape in units of the bone's length (a long bone's shaft is about a
@@ -53,6 +81,10 @@ BONE_SHAPES = {
     "radius": (0.035, 0.045, 0.050, 0.075),
     "ulna": (0.040, 0.030, 0.075, 0.045),
 }
+# CSS colours the scene used by name under pyvista (``pyvista.Color``)
+_RED, _GREEN, _BLUE = (1.0, 0.0, 0.0), (0.0, 128 / 255, 0.0), (0.0, 0.0, 1.0)
+_BACKGROUND_BOTTOM, _BACKGROUND_TOP = (1.0, 1.0, 1.0), (0xDF / 255, 0xE6 / 255, 0xEE / 255)
+_SPECULAR_POWER = 100.0  # pyvista's default, kept so the bones look as before
 
 
 @dataclass(frozen=True)
@@ -78,10 +110,93 @@ class SceneStyle:
     gap_marker_frames: int = 15
 
 
+# ------------------------------------------------------------ VTK plumbing
+def _polydata(
+    points: NDArray,
+    *,
+    lines: NDArray | None = None,
+    polys: NDArray | None = None,
+    normals: NDArray | None = None,
+) -> tuple[vtkPolyData, NDArray]:
+    """A ``vtkPolyData`` whose points are a float64 numpy array shared with VTK.
+
+    ``lines`` / ``polys`` are VTK's legacy cell lists (``[n, i0, ..., n, ...]``).
+    Returns the polydata and the (N, 3) array; writing into the array and
+    calling ``Modified`` on the points moves them without new VTK objects.
+    """
+    arr = np.array(points, dtype=np.float64, copy=True).reshape(-1, 3)
+    pts = vtkPoints()
+    pts.SetData(numpy_to_vtk(arr, deep=False))  # keeps a reference to ``arr``
+    poly = vtkPolyData()
+    poly.SetPoints(pts)
+    for cells, setter in ((lines, poly.SetLines), (polys, poly.SetPolys)):
+        if cells is None:
+            continue
+        cells = np.asarray(cells, dtype=np.int64)
+        ca = vtkCellArray()
+        ca.ImportLegacyFormat(numpy_to_vtkIdTypeArray(cells, deep=True))
+        setter(ca)
+    if normals is not None:
+        nv = numpy_to_vtk(np.ascontiguousarray(normals, dtype=np.float32), deep=True)
+        nv.SetName("Normals")
+        poly.GetPointData().SetNormals(nv)
+    return poly, arr
+
+
+class PolyLine:
+    """Line geometry whose points move in place (rings, axes, ghosts, truth bones).
+
+    Attributes
+    ----------
+    polydata : vtkPolyData
+    points : (N, 3) float array
+        The points VTK draws; assigning a same-shaped array moves them.
+    """
+
+    def __init__(self, points: NDArray, lines: NDArray) -> None:
+        self.polydata, self._arr = _polydata(points, lines=lines)
+
+    @property
+    def points(self) -> NDArray:
+        return self._arr
+
+    @points.setter
+    def points(self, value: NDArray) -> None:
+        self._arr[:] = np.asarray(value, dtype=np.float64).reshape(self._arr.shape)
+        self.polydata.GetPoints().Modified()
+
+
+def _closed_polyline(points: NDArray) -> PolyLine:
+    n = len(points)
+    return PolyLine(points, np.concatenate([[n + 1], np.arange(n), [0]]))
+
+
+def _segment(p: NDArray, q: NDArray) -> PolyLine:
+    return PolyLine(np.vstack([p, q]), np.array([2, 0, 1]))
+
+
+def actor_matrix(actor: vtkActor) -> NDArray:
+    """An actor's user matrix as a (4, 4) array (identity when it has none)."""
+    m = actor.GetUserMatrix()
+    if m is None:
+        return np.eye(4)
+    return np.array([[m.GetElement(i, j) for j in range(4)] for i in range(4)])
+
+
+def _set_matrix(actor: vtkActor, m: NDArray) -> None:
+    """Give ``actor`` the user matrix ``m`` (its own ``vtkMatrix4x4``, reused)."""
+    mat = actor.GetUserMatrix()
+    if mat is None:
+        mat = vtkMatrix4x4()
+        actor.SetUserMatrix(mat)
+    mat.DeepCopy(tuple(np.asarray(m, dtype=np.float64).ravel()))
+    actor.Modified()
+
+
 # ----------------------------------------------------------------- geometry
 def bone_mesh(
     shape: tuple[float, float, float, float], *, n_axial: int = 60, n_around: int = 24
-) -> pv.PolyData:
+) -> vtkPolyData:
     """A bone-like surface of revolution along ``z`` with its ends at z = 0 and z = 1.
 
     Parameters
@@ -94,9 +209,9 @@ def bone_mesh(
 
     Returns
     -------
-    pyvista.PolyData
-        Closed, shaded surface; the knobs are centred on the two ends and
-        extend beyond them by their radius.
+    vtkPolyData
+        Closed quad surface with outward point normals (smooth shading); the
+        knobs are centred on the two ends and extend beyond them by their radius.
     """
     s0, s1, k0, k1 = shape
     z = np.linspace(-k0, 1.0 + k1, n_axial)
@@ -108,17 +223,31 @@ def bone_mesh(
     r = (shaft**p + knob0**p + knob1**p) ** (1.0 / p)
     r[0] = r[-1] = 0.0
     th = np.linspace(0.0, 2 * np.pi, n_around, endpoint=False)
+    cos, sin = np.cos(th), np.sin(th)
     pts = np.stack(
-        [np.outer(r, np.cos(th)), np.outer(r, np.sin(th)), np.repeat(z[:, None], n_around, axis=1)],
-        axis=-1,
+        [np.outer(r, cos), np.outer(r, sin), np.repeat(z[:, None], n_around, axis=1)], axis=-1
     ).reshape(-1, 3)
-    faces = []
-    for i in range(n_axial - 1):
-        for j in range(n_around):
-            a, b = i * n_around + j, i * n_around + (j + 1) % n_around
-            faces.append((4, a, b, b + n_around, a + n_around))
-    mesh = pv.PolyData(pts, np.asarray(faces, dtype=np.int64).ravel()).clean()
-    return mesh.compute_normals(auto_orient_normals=True)
+    # outward normal of (r(z) cos t, r(z) sin t, z): (cos t, sin t, -dr/dz), normalised;
+    # the two poles (r = 0) point along the axis
+    dr = np.gradient(r, z)
+    nrm = np.stack(
+        [
+            np.outer(np.ones_like(r), cos),
+            np.outer(np.ones_like(r), sin),
+            np.repeat(-dr[:, None], n_around, axis=1),
+        ],
+        axis=-1,
+    )
+    nrm[0] = (0.0, 0.0, -1.0)
+    nrm[-1] = (0.0, 0.0, 1.0)
+    nrm = nrm.reshape(-1, 3)
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    i = np.arange(n_axial - 1)[:, None]
+    j = np.arange(n_around)[None, :]
+    a = i * n_around + j
+    b = i * n_around + (j + 1) % n_around
+    quads = np.stack([np.full_like(a, 4), a, b, b + n_around, a + n_around], axis=-1)
+    return _polydata(pts, polys=quads.ravel(), normals=nrm)[0]
 
 
 def _frame_axes(direction: NDArray) -> NDArray:
@@ -155,17 +284,7 @@ def ring_points(
     return centre + a * np.cos(t)[:, None] * u + b * np.sin(t)[:, None] * v
 
 
-def _closed_polyline(points: NDArray) -> pv.PolyData:
-    n = len(points)
-    lines = np.concatenate([[n + 1], np.arange(n), [0]])
-    return pv.PolyData(points.astype(np.float64), lines=lines)
-
-
-def _segment(p: NDArray, q: NDArray) -> pv.PolyData:
-    return pv.PolyData(np.vstack([p, q]).astype(np.float64), lines=np.array([2, 0, 1]))
-
-
-def frustum_lines(camera: Any, depth: float) -> pv.PolyData:
+def frustum_lines(camera: Any, depth: float) -> PolyLine:
     """A camera's viewing pyramid: centre to the four image corners at ``depth`` metres.
 
     Parameters
@@ -174,6 +293,11 @@ def frustum_lines(camera: Any, depth: float) -> pv.PolyData:
         With extrinsics.
     depth : float
         Distance of the far rectangle along the optical axis.
+
+    Returns
+    -------
+    PolyLine
+        Five points (the centre, then the corners in image order) and eight segments.
     """
     w, h = camera.image_size
     corners = np.array([[0, 0, 1], [w, 0, 1], [w, h, 1], [0, h, 1]], dtype=float)
@@ -181,7 +305,37 @@ def frustum_lines(camera: Any, depth: float) -> pv.PolyData:
     world = (rays - camera.t) @ camera.R  # R^T (x - t)
     pts = np.vstack([camera.centre, world])
     lines = [2, 0, 1, 2, 0, 2, 2, 0, 3, 2, 0, 4, 5, 1, 2, 3, 4, 1]
-    return pv.PolyData(pts, lines=np.asarray(lines))
+    return PolyLine(pts, np.asarray(lines))
+
+
+def _sphere(radius: float, res: int) -> vtkPolyData:
+    src = vtkSphereSource()
+    src.SetRadius(radius)
+    src.SetThetaResolution(res)
+    src.SetPhiResolution(res)
+    src.Update()
+    return src.GetOutput()
+
+
+def _arrow() -> vtkPolyData:
+    """Unit arrow along +x (pyvista's ``Arrow`` proportions as used before)."""
+    src = vtkArrowSource()
+    src.SetTipLength(0.2)
+    src.SetTipRadius(0.06)
+    src.SetShaftRadius(0.02)
+    src.SetTipResolution(20)
+    src.SetShaftResolution(20)
+    src.Update()
+    return src.GetOutput()
+
+
+def _floor_grid(x0: float, x1: float, y0: float, y1: float, step: float) -> PolyLine:
+    """Lines of a floor grid at z = 0 every ``step`` metres."""
+    xs = np.linspace(x0, x1, round((x1 - x0) / step) + 1)
+    ys = np.linspace(y0, y1, round((y1 - y0) / step) + 1)
+    pts = [(x, y, 0.0) for x in xs for y in (y0, y1)] + [(x, y, 0.0) for y in ys for x in (x0, x1)]
+    lines = np.array([[2, 2 * i, 2 * i + 1] for i in range(len(pts) // 2)]).ravel()
+    return PolyLine(np.asarray(pts), lines)
 
 
 # -------------------------------------------------------------------- scene
@@ -196,12 +350,18 @@ class ReviewScene:
         Cameras drawn as frusta.
     truth : ReviewData or None
         Phantom ground truth drawn as green bone axes and joint centres.
-    plotter : pyvista.Plotter or None
-        Drive this plotter (e.g. a ``pyvistaqt.QtInteractor``); by default an
-        off-screen one of ``window_size`` is created and owned (``close()``).
+    render_window : vtkRenderWindow or None
+        Draw into this window (e.g. the workstation's Qt one), in a renderer
+        of the scene's own that ``close()`` removes again; by default an
+        off-screen window of ``window_size`` is created and owned.
     window_size : (2,) int
-        Size of an owned plotter.
+        Size of an owned window.
     style : SceneStyle
+
+    Attributes
+    ----------
+    renderer : vtkRenderer
+    render_window : vtkRenderWindow
 
     Examples
     --------
@@ -209,13 +369,15 @@ class ReviewScene:
     >>> scene.set_frame(10); img = scene.screenshot(); scene.close()  # doctest: +SKIP
     """
 
+    _open: weakref.WeakSet[ReviewScene] = weakref.WeakSet()
+
     def __init__(
         self,
         data: ReviewData,
         rig: Any = None,
         *,
         truth: ReviewData | None = None,
-        plotter: pv.Plotter | None = None,
+        render_window: vtkRenderWindow | None = None,
         window_size: tuple[int, int] = (640, 480),
         style: SceneStyle | None = None,
     ) -> None:
@@ -223,77 +385,106 @@ class ReviewScene:
             raise ValueError("data has no frames to show")
         self.data, self.rig, self.truth = data, rig, truth
         self.style = style or SceneStyle()
-        self._owns = plotter is None
-        self.plotter = (
-            plotter
-            if plotter is not None
-            else pv.Plotter(off_screen=True, window_size=list(window_size))
-        )
-        if self.style.fast:
-            self.plotter.disable_anti_aliasing()
-        self.plotter.set_background("white", top="#dfe6ee")
+        self._owns = render_window is None
+        if render_window is None:
+            render_window = vtkRenderWindow()
+            render_window.SetOffScreenRendering(1)
+            render_window.SetSize(int(window_size[0]), int(window_size[1]))
+            # 8x MSAA off screen (what pyvista gave the screenshots); none when fast
+            render_window.SetMultiSamples(0 if self.style.fast else 8)
+        self.render_window = render_window
+        self.renderer = vtkRenderer()
+        self.renderer.SetBackground(*_BACKGROUND_BOTTOM)
+        self.renderer.SetBackground2(*_BACKGROUND_TOP)
+        self.renderer.GradientBackgroundOn()
+        self.renderer.AutomaticLightCreationOff()
+        vtkLightKit().AddLightsToRenderer(self.renderer)
+        render_window.AddRenderer(self.renderer)
+        ReviewScene._open.add(self)
         self.row: int = -1
         self.show_ghosts = True
         self.show_truth = True
-        self.bones: dict[str, pv.Actor] = {}
-        self.rings: dict[str, tuple[pv.Actor, pv.PolyData]] = {}
-        self.axes: dict[str, tuple[pv.Actor, pv.PolyData]] = {}
-        self.centres: dict[str, pv.Actor] = {}
-        self.gap_markers: dict[str, tuple[pv.Actor, Any]] = {}
+        self.bones: dict[str, vtkActor] = {}
+        self.rings: dict[str, tuple[vtkActor, PolyLine]] = {}
+        self.axes: dict[str, tuple[vtkActor, PolyLine]] = {}
+        self.centres: dict[str, vtkActor] = {}
+        self.gap_markers: dict[str, tuple[vtkActor, vtkBillboardTextActor3D]] = {}
         self._valid_rows = {
             j: np.flatnonzero(np.all(np.isfinite(c), axis=1)) for j, c in data.centres.items()
         }
-        self.ghosts: list[tuple[int, pv.Actor, pv.PolyData]] = []
-        self.truth_bones: dict[str, tuple[pv.Actor, pv.PolyData]] = {}
-        self.camera_actors: list[pv.Actor] = []
+        self.ghosts: list[tuple[int, vtkActor, PolyLine]] = []
+        self.truth_bones: dict[str, tuple[vtkActor, PolyLine]] = {}
+        self.camera_actors: list[tuple[vtkActor, PolyLine]] = []
         self._build()
         self.set_frame(0)
         self.reset_view()
 
+    @classmethod
+    def open_scenes(cls) -> int:
+        """How many scenes are alive and not closed (tests check none leak)."""
+        return sum(1 for s in list(cls._open) if s.renderer is not None)
+
     # -------------------------------------------------------------- building
+    def _actor(
+        self,
+        poly: vtkPolyData,
+        colour: Sequence[float],
+        *,
+        line_width: float | None = None,
+        opacity: float = 1.0,
+        wireframe: bool = False,
+        specular: float = 0.0,
+    ) -> vtkActor:
+        mapper = vtkPolyDataMapper()
+        mapper.SetInputData(poly)
+        mapper.ScalarVisibilityOff()
+        act = vtkActor()
+        act.SetMapper(mapper)
+        prop = act.GetProperty()
+        prop.SetColor(*colour)
+        if line_width is not None:
+            prop.SetLineWidth(line_width)
+        if opacity < 1.0:
+            prop.SetOpacity(opacity)
+        if wireframe:
+            prop.SetRepresentationToWireframe()
+        if specular:
+            prop.SetSpecular(specular)
+            prop.SetSpecularPower(_SPECULAR_POWER)
+        self.renderer.AddActor(act)
+        return act
+
     def _build(self) -> None:
         fast = self.style.fast
-        p = self.plotter
         for bone in BONES:
             mesh = bone_mesh(
                 BONE_SHAPES[bone], n_axial=30 if fast else 44, n_around=12 if fast else 22
             )
-            self.bones[bone] = p.add_mesh(
-                mesh, color=BONE_COLOUR, smooth_shading=True, specular=0.3, name=f"bone_{bone}"
-            )
-        sphere = pv.Sphere(
-            radius=0.012, theta_resolution=10 if fast else 20, phi_resolution=10 if fast else 20
-        )
+            self.bones[bone] = self._actor(mesh, BONE_COLOUR, specular=0.3)
+        sphere = _sphere(0.012, 10 if fast else 20)
+        marker_sphere = _sphere(0.03, 8)
         for j in JOINTS:
             col = JOINT_COLOURS[j]
             ring = _closed_polyline(np.zeros((RING_POINTS, 3)))
-            self.rings[j] = (p.add_mesh(ring, color=col, line_width=3, name=f"ring_{j}"), ring)
+            self.rings[j] = (self._actor(ring.polydata, col, line_width=3), ring)
             ax = _segment(np.zeros(3), np.zeros(3))
-            self.axes[j] = (p.add_mesh(ax, color=col, line_width=2, name=f"axis_{j}"), ax)
-            self.centres[j] = p.add_mesh(sphere, color=col, name=f"centre_{j}")
+            self.axes[j] = (self._actor(ax.polydata, col, line_width=2), ax)
+            self.centres[j] = self._actor(sphere, col)
             # gap marker: where the joint was last seen, in red, with a label saying why
-            marker = p.add_mesh(
-                pv.Sphere(radius=0.03, theta_resolution=8, phi_resolution=8),
-                color=GAP_COLOUR,
-                style="wireframe",
-                line_width=1,
-                name=f"gap_marker_{j}",
-            )
-            label = self._label(np.zeros(3), "", f"gap_label_{j}", size=13, colour=GAP_COLOUR)
+            marker = self._actor(marker_sphere, GAP_COLOUR, line_width=1, wireframe=True)
+            label = self._label(np.zeros(3), "", size=13, colour=GAP_COLOUR)
             label.GetTextProperty().SetJustificationToCentered()
             label.GetTextProperty().SetVerticalJustificationToBottom()
             self.gap_markers[j] = (marker, label)
         for off in self.style.ghosts:
-            line = pv.PolyData(np.zeros((3, 3)), lines=np.array([3, 0, 1, 2]))
-            act = p.add_mesh(
-                line, color=GHOST_COLOUR, line_width=2, opacity=0.5, name=f"ghost_{off}"
-            )
+            line = PolyLine(np.zeros((3, 3)), np.array([3, 0, 1, 2]))
+            act = self._actor(line.polydata, GHOST_COLOUR, line_width=2, opacity=0.5)
             self.ghosts.append((int(off), act, line))
         if self.truth is not None:
             for bone in BONES:
                 seg = _segment(np.zeros(3), np.zeros(3))
                 self.truth_bones[bone] = (
-                    p.add_mesh(seg, color=TRUTH_COLOUR, line_width=3, name=f"truth_{bone}"),
+                    self._actor(seg.polydata, TRUTH_COLOUR, line_width=3),
                     seg,
                 )
         if self.style.show_floor:
@@ -301,25 +492,19 @@ class ReviewScene:
         if self.style.show_cameras and self.rig is not None:
             self._add_cameras()
         # plain text actors: a vtkCornerAnnotation re-fits its text every render (slow)
-        self.info_text = self._text_actor((0.01, 0.015), 14, (0.1, 0.1, 0.1), "info", top=False)
-        self.gap_text = self._text_actor((0.01, 0.985), 15, GAP_COLOUR, "gap", top=True)
+        self.info_text = self._text_actor((0.01, 0.015), 14, (0.1, 0.1, 0.1), top=False)
+        self.gap_text = self._text_actor((0.01, 0.985), 15, GAP_COLOUR, top=True)
         legend = "bones, rings: estimate"
         if self.truth is not None:
             legend += "   green: ground truth"
         if self.style.ghosts:
             legend += f"   grey: frames {', '.join(f'{o:+d}' for o in self.style.ghosts)}"
-        self.legend_text = self._text_actor((0.99, 0.015), 12, (0.3, 0.3, 0.3), "legend", top=False)
+        self.legend_text = self._text_actor((0.99, 0.015), 12, (0.3, 0.3, 0.3), top=False)
         self.legend_text.GetTextProperty().SetJustificationToRight()
         self.legend_text.SetInput(legend)
 
     def _text_actor(
-        self,
-        pos: tuple[float, float],
-        size: int,
-        colour: tuple[float, ...],
-        name: str,
-        *,
-        top: bool,
+        self, pos: tuple[float, float], size: int, colour: tuple[float, ...], *, top: bool
     ) -> vtkTextActor:
         act = vtkTextActor()
         act.GetPositionCoordinate().SetCoordinateSystemToNormalizedViewport()
@@ -328,14 +513,13 @@ class ReviewScene:
         prop.SetFontSize(size)
         prop.SetColor(*colour)
         prop.SetVerticalJustificationToTop() if top else prop.SetVerticalJustificationToBottom()
-        self.plotter.add_actor(act, name=name)
+        self.renderer.AddViewProp(act)
         return act
 
     def _label(
         self,
         point: NDArray,
         text: str,
-        name: str,
         size: int = 14,
         colour: tuple[float, ...] = (0.15, 0.15, 0.2),
     ) -> vtkBillboardTextActor3D:
@@ -345,7 +529,7 @@ class ReviewScene:
         act.SetInput(text)
         act.GetTextProperty().SetFontSize(size)
         act.GetTextProperty().SetColor(*colour)
-        self.plotter.add_actor(act, name=name)
+        self.renderer.AddActor(act)
         return act
 
     def _extent(self) -> tuple[NDArray, NDArray]:
@@ -365,45 +549,28 @@ class ReviewScene:
         step = 0.5
         x0, x1 = math.floor(lo[0] / step - 1) * step, math.ceil(hi[0] / step + 1) * step
         y0, y1 = math.floor(lo[1] / step - 1) * step, math.ceil(hi[1] / step + 1) * step
-        plane = pv.Plane(
-            center=((x0 + x1) / 2, (y0 + y1) / 2, 0.0),
-            direction=(0, 0, 1),
-            i_size=x1 - x0,
-            j_size=y1 - y0,
-            i_resolution=round((x1 - x0) / step),
-            j_resolution=round((y1 - y0) / step),
-        )
-        self.plotter.add_mesh(
-            plane, style="wireframe", color=(0.6, 0.62, 0.66), line_width=1, name="floor"
-        )
-        for i, (vec, col) in enumerate(zip(np.eye(3), ("red", "green", "blue"), strict=True)):
-            arrow = pv.Arrow(
-                start=(0, 0, 0),
-                direction=vec,
-                scale=0.3,
-                tip_length=0.2,
-                tip_radius=0.06,
-                shaft_radius=0.02,
-            )
-            self.plotter.add_mesh(arrow, color=col, name=f"lab_axis_{i}")
+        self.floor = _floor_grid(x0, x1, y0, y1, step)
+        self._actor(self.floor.polydata, (0.6, 0.62, 0.66), line_width=1)
+        arrow = _arrow()
+        for i, col in enumerate((_RED, _GREEN, _BLUE)):
+            act = self._actor(arrow, col)
+            m = np.eye(4)
+            m[:3, :3] = np.roll(np.eye(3), i, axis=0) * 0.3  # +x of the arrow onto axis i
+            _set_matrix(act, m)
         for i, axis in enumerate("xyz"):
-            self._label(np.eye(3)[i] * 0.36, axis, f"lab_axis_label_{axis}")
+            self._label(np.eye(3)[i] * 0.36, axis)
 
     def _add_cameras(self) -> None:
         cams = [c for c in self.rig if c.has_extrinsics]
         lo, hi = self._extent()
         depth = 0.08 * float(np.linalg.norm(hi - lo)) or 0.2
         for cam in cams:
+            lines = frustum_lines(cam, depth)
             self.camera_actors.append(
-                self.plotter.add_mesh(
-                    frustum_lines(cam, depth),
-                    color=CAMERA_COLOUR,
-                    line_width=2,
-                    name=f"camera_{cam.name}",
-                )
+                (self._actor(lines.polydata, CAMERA_COLOUR, line_width=2), lines)
             )
         for cam in cams:
-            self._label(cam.centre, cam.name, f"camera_label_{cam.name}", size=13)
+            self._label(cam.centre, cam.name, size=13)
 
     # -------------------------------------------------------------- updating
     def set_frame(self, row: int, *, render: bool = False) -> FrameGeometry:
@@ -414,7 +581,7 @@ class ReviewScene:
         row : int
             Row index into ``data`` (``data.row_of(frame)`` converts a frame number).
         render : bool
-            Render the plotter afterwards.
+            Render the window afterwards.
 
         Returns
         -------
@@ -426,14 +593,15 @@ class ReviewScene:
         for bone, act in self.bones.items():
             p, d, _ = BONES[bone]
             ok = g.bone_ok(bone) and np.linalg.norm(g.ends[d] - g.ends[p]) > 0
-            act.visibility = bool(ok)
+            act.SetVisibility(bool(ok))
             if ok:
-                act.user_matrix = bone_matrix(g.ends[p], g.ends[d])
+                _set_matrix(act, bone_matrix(g.ends[p], g.ends[d]))
         for j in JOINTS:
             e = g.ellipses[j]
             ring_act, ring = self.rings[j]
             ax_act, ax = self.axes[j]
-            ring_act.visibility = ax_act.visibility = e is not None
+            ring_act.SetVisibility(e is not None)
+            ax_act.SetVisibility(e is not None)
             if e is not None:
                 ring.points = ring_points(e["centre"], e["normal"], e["major"], e["a"], e["b"])
                 ax.points = np.vstack(
@@ -441,17 +609,17 @@ class ReviewScene:
                 )
             c = g.centres[j]
             ok = bool(np.all(np.isfinite(c)))
-            self.centres[j].visibility = ok
+            self.centres[j].SetVisibility(bool(ok))
             if ok:
                 m = np.eye(4)
                 m[:3, 3] = c
-                self.centres[j].user_matrix = m
+                _set_matrix(self.centres[j], m)
         self._update_gap_markers(g)
         self._update_ghosts(row)
         self._update_truth(g)
         self._update_text(g)
         if render:
-            self.plotter.render()
+            self.render()
         return g
 
     def nearest_seen(self, joint: str, row: int) -> int | None:
@@ -469,13 +637,13 @@ class ReviewScene:
             seen = self.nearest_seen(j, g.row) if missing else None
             if seen is not None and abs(seen - g.row) > self.style.gap_marker_frames:
                 seen = None
-            marker.visibility = seen is not None
+            marker.SetVisibility(seen is not None)
             label.SetVisibility(seen is not None)
             if seen is not None:
                 where = self.data.centres[j][seen]
                 m = np.eye(4)
                 m[:3, 3] = where
-                marker.user_matrix = m
+                _set_matrix(marker, m)
                 label.SetPosition(*(where + [0.0, 0.0, 0.04]))  # above the marker
                 label.SetInput(
                     f"{j}: not estimated (last seen frame {int(self.data.frames[seen])})"
@@ -490,7 +658,7 @@ class ReviewScene:
                 ok = bool(np.all(np.isfinite(pts)))
                 if ok:
                     line.points = pts
-            act.visibility = ok and self.show_ghosts
+            act.SetVisibility(bool(ok and self.show_ghosts))
 
     def _update_truth(self, g: FrameGeometry) -> None:
         if self.truth is None:
@@ -501,7 +669,7 @@ class ReviewScene:
             tr = None
         for bone, (act, seg) in self.truth_bones.items():
             ok = tr is not None and tr.bone_ok(bone)
-            act.visibility = ok and self.show_truth
+            act.SetVisibility(bool(ok and self.show_truth))
             if ok:
                 p, d, _ = BONES[bone]
                 seg.points = np.vstack([tr.ends[p], tr.ends[d]])
@@ -524,7 +692,7 @@ class ReviewScene:
     def view_whole_rig(self) -> None:
         """Zoom out to show the cameras' frusta, the floor and the arm together."""
         self.reset_view()
-        self.plotter.reset_camera()
+        self.renderer.ResetCamera()
 
     def reset_view(self) -> None:
         """Look at the arm from the front and its lateral side, slightly from above.
@@ -537,18 +705,25 @@ class ReviewScene:
         pts = pts[np.all(np.isfinite(pts), axis=1)]
         # robust statistics: a few wrong joint estimates must not shrink the arm to a speck
         focus = np.median(pts, axis=0) if len(pts) else np.array([0.0, 0.0, 1.2])
-        span = (float(np.max(np.percentile(pts, 95, axis=0) - np.percentile(pts, 5, axis=0)))
-                if len(pts) > 1 else 0.5)
+        span = (
+            float(np.max(np.percentile(pts, 95, axis=0) - np.percentile(pts, 5, axis=0)))
+            if len(pts) > 1
+            else 0.5
+        )
         dist = max(0.8, 2.2 * span)
         lateral = -1.0 if self.data.side == "left" else 1.0
         direction = np.array([lateral * 1.0, 0.9, 0.45])
         direction /= np.linalg.norm(direction)
-        self.plotter.camera_position = [tuple(focus + dist * direction), tuple(focus), (0, 0, 1)]
+        cam = self.renderer.GetActiveCamera()
+        cam.SetFocalPoint(*focus)
+        cam.SetPosition(*(focus + dist * direction))
+        cam.SetViewUp(0.0, 0.0, 1.0)
+        self.renderer.ResetCameraClippingRange()
 
     # ------------------------------------------------------------- inspection
     def bone_endpoints(self, bone: str) -> tuple[NDArray, NDArray]:
         """Where the bone actor's proximal and distal ends are now (world, from its matrix)."""
-        m = np.asarray(self.bones[bone].user_matrix)
+        m = actor_matrix(self.bones[bone])
         return m[:3, :3] @ np.zeros(3) + m[:3, 3], m[:3, :3] @ np.array([0, 0, 1.0]) + m[:3, 3]
 
     def ring_geometry(self, joint: str) -> NDArray:
@@ -557,11 +732,11 @@ class ReviewScene:
 
     def visible(self) -> dict[str, bool]:
         """Visibility of the per-frame actors by name (``bone_humerus``, ``ring_wrist`` ...)."""
-        out = {f"bone_{b}": bool(a.visibility) for b, a in self.bones.items()}
+        out = {f"bone_{b}": bool(a.GetVisibility()) for b, a in self.bones.items()}
         for j in JOINTS:
-            out[f"ring_{j}"] = bool(self.rings[j][0].visibility)
-            out[f"axis_{j}"] = bool(self.axes[j][0].visibility)
-            out[f"centre_{j}"] = bool(self.centres[j].visibility)
+            out[f"ring_{j}"] = bool(self.rings[j][0].GetVisibility())
+            out[f"axis_{j}"] = bool(self.axes[j][0].GetVisibility())
+            out[f"centre_{j}"] = bool(self.centres[j].GetVisibility())
         return out
 
     def gap_message(self) -> str:
@@ -569,11 +744,22 @@ class ReviewScene:
         return self.gap_text.GetInput() or ""
 
     # ---------------------------------------------------------------- output
+    def render(self) -> None:
+        """Render the window (the scene's renderer and any others in it)."""
+        self.render_window.Render()
+
     def screenshot(self, path: str | Path | None = None) -> NDArray:
         """Render and return the view as an RGB ``(H, W, 3)`` uint8 array (optionally save it)."""
-        self.plotter.render()
-        img = self.plotter.screenshot(filename=None, return_img=True)
-        img = np.ascontiguousarray(img[..., :3])
+        self.render()
+        grab = vtkWindowToImageFilter()
+        grab.SetInput(self.render_window)
+        grab.SetInputBufferTypeToRGB()
+        grab.ReadFrontBufferOff()  # the frame just rendered
+        grab.Update()
+        out = grab.GetOutput()
+        w, h, _ = out.GetDimensions()
+        rgb = vtk_to_numpy(out.GetPointData().GetScalars()).reshape(h, w, -1)[::-1, :, :3]
+        img = np.ascontiguousarray(rgb, dtype=np.uint8)
         if path is not None:
             import cv2
 
@@ -581,11 +767,17 @@ class ReviewScene:
         return img
 
     def close(self) -> None:
-        """Close an owned plotter (release its VTK objects); a given plotter is left open."""
-        if self._owns and self.plotter is not None:
-            self.plotter.close()
-            self.plotter.deep_clean()
-        self.plotter = None  # type: ignore[assignment]
+        """Release the scene: an owned window is finalised, a given one loses its renderer."""
+        if self.renderer is None:
+            return
+        if self._owns:
+            self.render_window.RemoveRenderer(self.renderer)
+            self.render_window.Finalize()
+        else:
+            self.render_window.RemoveRenderer(self.renderer)
+        self.renderer.RemoveAllViewProps()
+        self.renderer = None  # type: ignore[assignment]
+        self.render_window = None  # type: ignore[assignment]
 
     def __enter__(self) -> ReviewScene:
         return self

@@ -113,16 +113,16 @@ def session(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(autouse=True)
-def no_leaked_plotters():
-    import pyvista as pv
+def no_leaked_scenes():
+    from limbscope.viz.scene import ReviewScene
 
     def count() -> int:
         gc.collect()
-        return sum(1 for o in gc.get_objects() if isinstance(o, pv.BasePlotter) and not o._closed)
+        return ReviewScene.open_scenes()
 
     before = count()
     yield
-    assert count() == before, "a test left an open pyvista plotter behind"
+    assert count() == before, "a test left an open ReviewScene behind"
 
 
 # ---------------------------------------------------------------------------- model
@@ -242,7 +242,7 @@ def _gui_available() -> str | None:
     try:
         import PySide6  # noqa: F401
         import pytestqt  # noqa: F401
-        import pyvistaqt  # noqa: F401
+        import vtkmodules.qt  # noqa: F401
     except ImportError as exc:
         return f"GUI extra missing ({exc.name}): pip install 'limbscope[gui]'"
     if not os.environ.get("DISPLAY") and shutil.which("Xvfb") is None:

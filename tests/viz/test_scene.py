@@ -1,6 +1,6 @@
 """The 3D review scene: actors sit where the results say, gaps hide what is missing.
 
-Renders are tiny and without anti-aliasing; every plotter is closed and a
+Renders are tiny and without anti-aliasing; every scene is closed and a
 fixture fails a test that leaves one alive.
 """
 
@@ -11,7 +11,7 @@ import gc
 import numpy as np
 import pytest
 
-pv = pytest.importorskip("pyvista")
+pytest.importorskip("vtkmodules.vtkRenderingOpenGL2")
 
 from limbscope.core.anatomy import JointEllipse  # noqa: E402
 from limbscope.core.results import (  # noqa: E402
@@ -21,21 +21,29 @@ from limbscope.core.results import (  # noqa: E402
     write_ground_truth,
 )
 from limbscope.viz.review_data import BONES, ReviewData, gap_reason  # noqa: E402
-from limbscope.viz.scene import BONE_SHAPES, ReviewScene, SceneStyle, bone_matrix, ring_points  # noqa: E402
+from limbscope.viz.scene import (  # noqa: E402
+    BONE_SHAPES,
+    ReviewScene,
+    SceneStyle,
+    actor_matrix,
+    bone_matrix,
+    ring_points,
+)
+from vtkmodules.util.numpy_support import vtk_to_numpy  # noqa: E402
 
 SIZE = (160, 120)
 
 
-def _plotters() -> int:
+def _scenes() -> int:
     gc.collect()
-    return sum(1 for o in gc.get_objects() if isinstance(o, pv.BasePlotter) and not o._closed)
+    return ReviewScene.open_scenes()
 
 
 @pytest.fixture(autouse=True)
-def no_leaked_plotters():
-    before = _plotters()
+def no_leaked_scenes():
+    before = _scenes()
     yield
-    assert _plotters() == before, "a test left an open pyvista plotter behind"
+    assert _scenes() == before, "a test left an open ReviewScene behind"
 
 
 def _perp(v: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -112,7 +120,8 @@ def test_bone_actors_end_where_results_say(scene, row):
         # 10 % slack for the smooth blend with the shaft) of the segment
         act = scene.bones[bone]
         m = np.array([[act.GetMatrix().GetElement(r, c) for c in range(4)] for r in range(4)])
-        pts = np.asarray(act.mapper.dataset.points) @ m[:3, :3].T + m[:3, 3]
+        mesh = vtk_to_numpy(act.GetMapper().GetInput().GetPoints().GetData())
+        pts = mesh @ m[:3, :3].T + m[:3, 3]
         L = np.linalg.norm(b - a)
         axis = (b - a) / L
         s_along = (pts - a) @ axis
@@ -144,12 +153,16 @@ def test_rings_have_the_results_axes(scene, row):
 
 
 def test_set_frame_moves_actors_without_rebuilding(scene):
-    actors_before = dict(scene.plotter.actors)
+    def props():
+        c = scene.renderer.GetViewProps()
+        return [c.GetItemAsObject(i) for i in range(c.GetNumberOfItems())]
+
+    actors_before = props()
     ring_before = scene.rings["elbow"][1]
     scene.set_frame(3)
     first = scene.ring_geometry("wrist").copy()
     scene.set_frame(10)
-    assert dict(scene.plotter.actors) == actors_before
+    assert props() == actors_before
     assert scene.rings["elbow"][1] is ring_before
     assert not np.allclose(first, scene.ring_geometry("wrist"))
 
@@ -164,15 +177,15 @@ def test_gap_frame_hides_missing_parts_and_says_why(scene):
     assert "wrist" in msg and "radius" in msg and "ulna" in msg and "GAP frame 4" in msg
     # a red marker where the wrist was last seen (frame 3 or 5: equally near), labelled
     marker, label = scene.gap_markers["wrist"]
-    assert marker.visibility and label.GetVisibility()
+    assert marker.GetVisibility() and label.GetVisibility()
     seen = scene.nearest_seen("wrist", 4)
     assert seen in (3, 5)
-    np.testing.assert_allclose(marker.user_matrix[:3, 3], scene.data.centres["wrist"][seen])
+    np.testing.assert_allclose(actor_matrix(marker)[:3, 3], scene.data.centres["wrist"][seen])
     assert "wrist: not estimated" in label.GetInput()
-    assert not scene.gap_markers["elbow"][0].visibility
+    assert not scene.gap_markers["elbow"][0].GetVisibility()
     scene.set_frame(5)
     assert all(scene.visible().values()) and scene.gap_message() == ""
-    assert not marker.visibility and not label.GetVisibility()
+    assert not marker.GetVisibility() and not label.GetVisibility()
 
 
 def test_gap_reason_none_when_complete(tmp_path):
@@ -184,18 +197,18 @@ def test_ghosts_follow_neighbouring_frames(scene):
     scene.set_frame(7)
     data = scene.data
     for off, act, line in scene.ghosts:
-        assert act.visibility
+        assert act.GetVisibility()
         np.testing.assert_allclose(line.points[2], data.centres["wrist"][7 + off])
     scene.set_frame(6)  # frame 4 has no wrist: that ghost hides
-    assert [bool(a.visibility) for off, a, _ in scene.ghosts] == [False, True]
+    assert [bool(a.GetVisibility()) for off, a, _ in scene.ghosts] == [False, True]
     scene.set_frame(0)  # frame -2 does not exist: that ghost hides
-    assert [bool(a.visibility) for off, a, _ in scene.ghosts] == [False, True]
+    assert [bool(a.GetVisibility()) for off, a, _ in scene.ghosts] == [False, True]
     scene.set_layers(ghosts=False)
-    assert not any(a.visibility for _, a, _ in scene.ghosts)
+    assert not any(a.GetVisibility() for _, a, _ in scene.ghosts)
     scene.set_frame(7)  # stays off while switched off
-    assert not any(a.visibility for _, a, _ in scene.ghosts)
+    assert not any(a.GetVisibility() for _, a, _ in scene.ghosts)
     scene.set_layers(ghosts=True)
-    assert all(a.visibility for _, a, _ in scene.ghosts)
+    assert all(a.GetVisibility() for _, a, _ in scene.ghosts)
 
 
 def test_truth_drawn_and_screenshot_not_blank(tmp_path):
@@ -208,12 +221,12 @@ def test_truth_drawn_and_screenshot_not_blank(tmp_path):
     with ReviewScene(data, truth=truth, window_size=SIZE, style=SceneStyle(fast=True)) as s:
         s.set_frame(2)
         act, seg = s.truth_bones["radius"]
-        assert act.visibility
+        assert act.GetVisibility()
         np.testing.assert_allclose(seg.points[1], truth.ends["radius_distal"][2])
         s.set_layers(truth=False)
-        assert not act.visibility
+        assert not act.GetVisibility()
         s.set_layers(truth=True)
-        assert act.visibility
+        assert act.GetVisibility()
         img = s.screenshot()
     assert img.shape == (SIZE[1], SIZE[0], 3) and img.dtype == np.uint8
     # bone colour present: the bones were drawn, not just the background
@@ -257,7 +270,7 @@ def test_gap_marker_not_placed_far_from_the_frame(tmp_path):
     style = SceneStyle(fast=True, gap_marker_frames=0)  # the wrist was seen 1 frame away
     with ReviewScene(synthetic_data(tmp_path), window_size=SIZE, style=style) as s:
         s.set_frame(4)
-        assert not s.gap_markers["wrist"][0].visibility
+        assert not s.gap_markers["wrist"][0].GetVisibility()
         assert "wrist" in s.gap_message()  # the text still says why
 
 
@@ -277,14 +290,15 @@ def test_cameras_drawn_as_frusta_and_whole_rig_view(tmp_path):
     with ReviewScene(
         synthetic_data(tmp_path), rig, window_size=SIZE, style=SceneStyle(fast=True)
     ) as s:
-        pts = np.asarray(s.camera_actors[0].mapper.dataset.points)
+        act, frustum = s.camera_actors[0]
+        pts = vtk_to_numpy(act.GetMapper().GetInput().GetPoints().GetData())  # what VTK draws
         np.testing.assert_allclose(pts[0], rig["cam0"].centre, atol=1e-12)  # apex at the centre
         # the far rectangle's corners project to the image corners
         np.testing.assert_allclose(
             rig["cam0"].project(pts[1:]), [[0, 0], [320, 0], [320, 240], [0, 240]], atol=1e-6
         )
         s.view_whole_rig()
-        ren = s.plotter.renderer
+        ren = s.renderer
         for c in rig:
             ren.SetWorldPoint(*c.centre, 1.0)
             ren.WorldToDisplay()
