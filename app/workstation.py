@@ -81,7 +81,8 @@ class _ImageView(QtWidgets.QWidget):
         )
         self.setAttribute(QtCore.Qt.WidgetAttribute.WA_OpaquePaintEvent)
         self._shape: tuple[int, int] = (1, 1)  # (h, w) of the image clicks are reported in
-        self._img: NDArray | None = None  # what is shown (the QImage reads its buffer)
+        self._img: NDArray | None = None  # what is shown (BGR)
+        self._buf: NDArray | None = None  # the same as BGRA: the QImage reads this buffer
         self._qimg: QtGui.QImage | None = None
         self._note = ""
 
@@ -125,7 +126,10 @@ class _ImageView(QtWidgets.QWidget):
         h, w = img.shape[:2]
         same = self._img is not None and self._img.shape == img.shape and src == (h, w)
         self._img = img
-        self._qimg = QtGui.QImage(img.data, w, h, 3 * w, QtGui.QImage.Format.Format_BGR888)
+        # 32-bit pixels, the window's own format (B, G, R, 255 in memory = Format_RGB32 on the
+        # little-endian machines Qt runs on): Qt paints them without converting each repaint
+        self._buf = cv2.cvtColor(img, cv2.COLOR_BGR2BGRA)
+        self._qimg = QtGui.QImage(self._buf.data, w, h, 4 * w, QtGui.QImage.Format.Format_RGB32)
         self._shape = source_shape or src
         self._note = ""
         if dirty is not None and same:  # dirty boxes are in the (unscaled) image's pixels
@@ -187,6 +191,93 @@ class _ImageView(QtWidgets.QWidget):
         pos = ev.position()
         h, w = self._shape
         self.clicked.emit((pos.x() - t.x()) * w / t.width(), (pos.y() - t.y()) * h / t.height())
+
+
+class _Readout(QtWidgets.QWidget):
+    """The current frame's angles and bone lengths, one plain-text label per value.
+
+    A rich-text label re-lays out its whole HTML table on every frame (about
+    8 ms); here a frame change sets only the labels whose text changed, and
+    their fixed column keeps the layout still.
+    """
+
+    GAP = QtGui.QColor(204, 51, 51)
+
+    def __init__(self, parent: QtWidgets.QWidget | None = None) -> None:
+        super().__init__(parent)
+        from limbscope.viz.plots import ANGLE_LABELS
+
+        self.setMinimumWidth(180)
+        self.setSizePolicy(
+            QtWidgets.QSizePolicy.Policy.Ignored, QtWidgets.QSizePolicy.Policy.Ignored
+        )
+        grid = QtWidgets.QGridLayout(self)
+        grid.setContentsMargins(6, 4, 6, 4)
+        grid.setVerticalSpacing(1)
+        self._title = QtWidgets.QLabel(self)
+        bold = self._title.font()
+        bold.setBold(True)
+        self._title.setFont(bold)
+        self._when = QtWidgets.QLabel(self)
+        grid.addWidget(self._title, 0, 0, 1, 2)
+        grid.addWidget(self._when, 1, 0, 1, 2)
+        self._values: dict[str, QtWidgets.QLabel] = {}
+        names = [(c, ANGLE_LABELS[c]) for c in ANGLE_COLUMNS]
+        names += [(b, f"{b} length") for b in BONES]
+        width = self.fontMetrics().horizontalAdvance("-888.8\N{DEGREE SIGN}") + 6
+        for r, (key, text) in enumerate(names, start=2):
+            grid.addWidget(QtWidgets.QLabel(text, self), r, 0)
+            val = QtWidgets.QLabel(self)
+            val.setAlignment(QtCore.Qt.AlignmentFlag.AlignRight)
+            val.setFixedWidth(width)  # a value of another width must not re-lay out the grid
+            grid.addWidget(val, r, 1)
+            self._values[key] = val
+        self._missing = QtWidgets.QLabel(self)
+        self._missing.setWordWrap(True)
+        grid.addWidget(self._missing, len(names) + 2, 0, 1, 2)
+        grid.setRowStretch(len(names) + 3, 1)
+        grid.setColumnStretch(0, 1)
+        for lab in (self._missing, *self._values.values()):
+            lab.setSizePolicy(
+                QtWidgets.QSizePolicy.Policy.Ignored, lab.sizePolicy().verticalPolicy()
+            )
+        self._set_colour(self._missing, True)
+
+    @staticmethod
+    def _set(lab: QtWidgets.QLabel, text: str) -> None:
+        if lab.text() != text:
+            lab.setText(text)
+
+    def _set_colour(self, lab: QtWidgets.QLabel, gap: bool) -> None:
+        if lab.property("gap") == gap:
+            return
+        lab.setProperty("gap", gap)
+        pal = lab.palette()
+        colour = self.GAP if gap else self.palette().color(QtGui.QPalette.ColorRole.WindowText)
+        pal.setColor(QtGui.QPalette.ColorRole.WindowText, colour)
+        lab.setPalette(pal)
+
+    def show_frame(self, g: Any, title: str) -> None:
+        """Show frame geometry ``g``'s angles and lengths ('gap' in red where undefined)."""
+        self._set(self._title, title)
+        self._set(self._when, f"frame {g.frame}   t = {g.time_s:.2f} s")
+        for col in ANGLE_COLUMNS:
+            v = g.angles[col]
+            ok = bool(np.isfinite(v))
+            self._set(self._values[col], f"{v:.1f}\N{DEGREE SIGN}" if ok else "gap")
+            self._set_colour(self._values[col], not ok)
+        for bone in BONES:
+            v = g.lengths[bone]
+            ok = bool(np.isfinite(v))
+            self._set(self._values[bone], f"{v * 100:.1f} cm" if ok else "gap")
+            self._set_colour(self._values[bone], not ok)
+        missing = [j for j in JOINTS if g.ellipses[j] is None]
+        self._set(self._missing, f"not estimated: {', '.join(missing)}" if missing else "")
+
+    def text(self) -> str:
+        """Everything shown, one label a line (tests)."""
+        labs = self.findChildren(QtWidgets.QLabel)
+        return "\n".join(lab.text() for lab in labs)
 
 
 class Workstation(QtWidgets.QMainWindow):
@@ -269,13 +360,7 @@ class Workstation(QtWidgets.QMainWindow):
         self.camera_labels: dict[str, _ImageView] = {}
         self.plots_label = _ImageView(self)
         self.plots_label.clicked.connect(self._plot_clicked)
-        self.readout = QtWidgets.QLabel(self)
-        self.readout.setTextFormat(QtCore.Qt.TextFormat.RichText)
-        self.readout.setAlignment(QtCore.Qt.AlignmentFlag.AlignTop)
-        self.readout.setMinimumWidth(180)
-        self.readout.setSizePolicy(  # its text changes per frame: no relayout for that
-            QtWidgets.QSizePolicy.Policy.Ignored, QtWidgets.QSizePolicy.Policy.Ignored
-        )
+        self.readout = _Readout(self)
         top = QtWidgets.QSplitter(QtCore.Qt.Orientation.Horizontal)
         top.addWidget(self.view3d)
         top.addWidget(self.camera_grid)
@@ -465,7 +550,7 @@ class Workstation(QtWidgets.QMainWindow):
         self.time_label.setText(f"t = {g.time_s:.2f} s")
         self._update_cameras(row, g)
         self._update_plots(row)
-        self.readout.setText(_readout_html(g, m.title))
+        self.readout.show_frame(g, m.title)
         self.last_update_s = time.perf_counter() - t0
         self.frames_shown += 1
         if m.playing and self.frames is not None:
@@ -734,25 +819,6 @@ class Workstation(QtWidgets.QMainWindow):
             self.scene.close()
         self.view3d.Finalize()
         super().closeEvent(ev)
-
-
-def _readout_html(g: Any, title: str) -> str:
-    from limbscope.viz.plots import ANGLE_LABELS
-
-    rows = [f"<b>{title}</b>", f"frame {g.frame} &nbsp; t = {g.time_s:.2f} s", "<table>"]
-    for col in ANGLE_COLUMNS:
-        v = g.angles[col]
-        val = f"{v:.1f}&deg;" if np.isfinite(v) else "<span style='color:#c33'>gap</span>"
-        rows.append(f"<tr><td>{ANGLE_LABELS[col]}</td><td align=right>&nbsp;{val}</td></tr>")
-    for bone in BONES:
-        v = g.lengths[bone]
-        val = f"{v * 100:.1f} cm" if np.isfinite(v) else "<span style='color:#c33'>gap</span>"
-        rows.append(f"<tr><td>{bone} length</td><td align=right>&nbsp;{val}</td></tr>")
-    rows.append("</table>")
-    missing = [j for j in JOINTS if g.ellipses[j] is None]
-    if missing:
-        rows.append(f"<span style='color:#c33'>not estimated: {', '.join(missing)}</span>")
-    return "<br>".join(rows[:2]) + "".join(rows[2:])
 
 
 def _check_display() -> None:

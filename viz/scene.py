@@ -83,7 +83,7 @@ BONE_SHAPES = {
 }
 # CSS colours the scene used by name under pyvista (``pyvista.Color``)
 _RED, _GREEN, _BLUE = (1.0, 0.0, 0.0), (0.0, 128 / 255, 0.0), (0.0, 0.0, 1.0)
-_BACKGROUND_BOTTOM, _BACKGROUND_TOP = (1.0, 1.0, 1.0), (0xDF / 255, 0xE6 / 255, 0xEE / 255)
+_BACKGROUND = (0xEF / 255, 0xF2 / 255, 0xF6 / 255)  # the middle of the former white-#dfe6ee gradient
 _SPECULAR_POWER = 100.0  # pyvista's default, kept so the bones look as before
 
 
@@ -394,9 +394,12 @@ class ReviewScene:
             render_window.SetMultiSamples(0 if self.style.fast else 8)
         self.render_window = render_window
         self.renderer = vtkRenderer()
-        self.renderer.SetBackground(*_BACKGROUND_BOTTOM)
-        self.renderer.SetBackground2(*_BACKGROUND_TOP)
-        self.renderer.GradientBackgroundOn()
+        # A flat background and plain alpha blending of the translucent ghosts: VTK's gradient
+        # background and its order-independent translucency each add a full-window pass, which
+        # in software GL (Mesa llvmpipe) cost 15-25 ms a frame at 873 x 587 px, as much again
+        # as the whole scene; two translucent polylines need no depth sorting.
+        self.renderer.SetBackground(*_BACKGROUND)
+        self.renderer.SetUseOIT(False)
         self.renderer.AutomaticLightCreationOff()
         vtkLightKit().AddLightsToRenderer(self.renderer)
         render_window.AddRenderer(self.renderer)
