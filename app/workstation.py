@@ -18,7 +18,7 @@ import os
 import sys
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -60,6 +60,25 @@ _KEYS_HELP = (
 _STEP_KEYS = {QtCore.Qt.Key.Key_Right: 1, QtCore.Qt.Key.Key_Left: -1}
 
 
+def _fit_size(box: tuple[int, int], w: int, h: int) -> tuple[int, int]:
+    """Size a ``w x h`` image is shown at in a ``box = (width, height)`` (aspect kept)."""
+    sc = min(box[0] / w, box[1] / h)
+    return max(1, round(w * sc)), max(1, round(h * sc))
+
+
+def _fit(img: NDArray | None, box: tuple[int, int]) -> NDArray | None:
+    """``img`` resized to fit ``box = (width, height)`` (aspect kept); ``None`` stays ``None``."""
+    if img is None:
+        return None
+    h, w = img.shape[:2]
+    size = _fit_size(box, w, h)
+    if abs(size[0] - w) <= 1 and abs(size[1] - h) <= 1:
+        return img
+    # bilinear down to half size (area averaging at non-integer ratios costs ~5x more)
+    interp = cv2.INTER_AREA if size[0] < w / 2 else cv2.INTER_LINEAR
+    return cv2.resize(img, size, interpolation=interp)
+
+
 class _ImageView(QtWidgets.QWidget):
     """Shows a numpy BGR image centred and fitted (aspect kept); reports clicks in image pixels.
 
@@ -89,20 +108,11 @@ class _ImageView(QtWidgets.QWidget):
     # ------------------------------------------------------------ images
     def fit_size(self, w: int, h: int) -> tuple[int, int]:
         """Size an image of ``w x h`` is shown at (aspect kept)."""
-        s = min(self.width() / w, self.height() / h)
-        return max(1, round(w * s)), max(1, round(h * s))
+        return _fit_size((self.width(), self.height()), w, h)
 
     def fit(self, img: NDArray | None) -> NDArray | None:
         """``img`` resized to fit the widget (aspect kept); ``None`` stays ``None``."""
-        if img is None:
-            return None
-        h, w = img.shape[:2]
-        size = self.fit_size(w, h)
-        if abs(size[0] - w) <= 1 and abs(size[1] - h) <= 1:
-            return img
-        # bilinear down to half size (area averaging at non-integer ratios costs ~5x more)
-        interp = cv2.INTER_AREA if size[0] < w / 2 else cv2.INTER_LINEAR
-        return cv2.resize(img, size, interpolation=interp)
+        return _fit(img, (self.width(), self.height()))
 
     def show_image(
         self,
@@ -311,6 +321,7 @@ class Workstation(QtWidgets.QMainWindow):
         self._pending: set[int] = set()
         self._generation = 0  # bumped per model: late results of an old one are dropped
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="limbscope-decode")
+        self._draw_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="limbscope-draw")
         self._images_ready.connect(self._on_images_ready)
         self._frames_opened.connect(self._on_frames_opened)
         self._decode_failed.connect(self._on_decode_failed)
@@ -542,13 +553,14 @@ class Workstation(QtWidgets.QMainWindow):
         t0 = time.perf_counter()
         m = self.model
         g = self.scene.set_frame(row)
+        views = self._start_views(row, g)  # drawn while the 3D view renders
         self.scene.render()
         for w, v in ((self.slider, row), (self.jump_box, g.frame)):
             w.blockSignals(True)
             w.setValue(v)
             w.blockSignals(False)
         self.time_label.setText(f"t = {g.time_s:.2f} s")
-        self._update_cameras(row, g)
+        self._update_cameras(row, g, views)
         self._update_plots(row)
         self.readout.show_frame(g, m.title)
         self.last_update_s = time.perf_counter() - t0
@@ -561,10 +573,47 @@ class Workstation(QtWidgets.QMainWindow):
                 self._pending.update(ks)
                 self._pool.submit(self._read_ahead, self._generation, self.frames, ks)
 
-    def _update_cameras(self, row: int, g: Any) -> None:
+    def _start_views(self, row: int, g: Any) -> Future | None:
+        """Draw row ``row``'s camera views with overlays on a worker thread (None: not decoded).
+
+        ``_on_row`` starts this before the 3D render and collects it after: the
+        OpenCV drawing runs while VTK renders (both release the GIL).
+        """
         m = self.model
         k = int(m.data.frames[row])
         if self.frames is None or not self.frames.cached(k):
+            return None
+        gt = None
+        if m.truth is not None:
+            try:
+                gt = m.truth.frame(m.truth.row_of(g.frame))
+            except ValueError:
+                gt = None
+        obs = self._observations if self._observations_frame == k else {}
+        work = [
+            (name, m.rig[name], (lab.width(), lab.height()), obs.get(name))
+            for name, lab in self.camera_labels.items()
+        ]
+        frames, style = self.frames, OverlayStyle(thickness=2)
+
+        def draw() -> dict[str, NDArray]:
+            # at display size: crisp, cheap
+            return {
+                name: draw_overlays(
+                    _fit(frames.image(name, k), box), cam, g, truth=gt, observation=ob, style=style
+                )
+                for name, cam, box, ob in work
+            }
+
+        return self._draw_pool.submit(draw)
+
+    def _update_cameras(self, row: int, g: Any, views: Future | None = None) -> None:
+        """Show row ``row``'s camera views: ``views`` from ``_start_views``, else drawn now."""
+        m = self.model
+        k = int(m.data.frames[row])
+        if views is None:
+            views = self._start_views(row, g)
+        if views is None:
             # not decoded yet: say so now, decode off the GUI thread, redraw when ready
             what = "opening videos" if self.frames is None else f"decoding frame {k}"
             for name, lab in self.camera_labels.items():
@@ -577,18 +626,8 @@ class Workstation(QtWidgets.QMainWindow):
                 self._pending.add(k)
                 self._pool.submit(self._decode, self._generation, self.frames, k)
             return
-        gt = None
-        if m.truth is not None:
-            try:
-                gt = m.truth.frame(m.truth.row_of(g.frame))
-            except ValueError:
-                gt = None
-        style = OverlayStyle(thickness=2)
-        for name, lab in self.camera_labels.items():
-            cam = m.rig[name]
-            img = lab.fit(self.frames.image(name, k))  # draw at display size: crisp, cheap
-            obs = self._observations.get(name) if self._observations_frame == k else None
-            lab.show_image(draw_overlays(img, cam, g, truth=gt, observation=obs, style=style))
+        for name, img in views.result().items():
+            self.camera_labels[name].show_image(img)
         self.views_shown += 1
         if self._thread is not None and self._thread.ident is None:
             self._thread.start()  # after the first views: not competing with the launch
@@ -810,6 +849,7 @@ class Workstation(QtWidgets.QMainWindow):
         self._relayout.stop()
         self._generation += 1
         self._pool.shutdown(wait=True, cancel_futures=True)
+        self._draw_pool.shutdown(wait=True)
         self._stop_prefetch()
         if self.frames is not None:
             self.frames.close()

@@ -90,20 +90,25 @@ def _child(session: Path, changes: int) -> None:
     from limbscope.app.review_model import open_review
 
     model = open_review(session, warm_videos=True)
-    t_open = time.perf_counter() - T_START
+    t_open, cpu_open = time.perf_counter() - T_START, time.thread_time()
     from limbscope.app.workstation import Workstation
     from PySide6 import QtWidgets
 
-    t_imports = time.perf_counter() - T_START
+    t_imports, cpu_imports = time.perf_counter() - T_START, time.thread_time()
     app = QtWidgets.QApplication(["limbscope-bench"])
     win = Workstation(model)
     win.resize(1600, 950)
     win.show()
+    t_scene = time.perf_counter() - T_START
+    t_videos = None
     while win.frames_shown < 1 or win.views_shown < 1:  # 3D, plots and camera images
         app.processEvents()
+        if t_videos is None and win.frames is not None:
+            t_videos = time.perf_counter() - T_START  # videos counted and opened
     app.processEvents()  # paint it
     t_first = time.perf_counter() - T_START
     cpu_first = time.process_time()  # CPU seconds of this process from its start
+    cpu_main_first = time.thread_time()  # ... of its main (GUI) thread alone
     rng = np.random.default_rng(0)
 
     def change(row: int, *, views: bool = False) -> tuple[float, float]:
@@ -136,6 +141,11 @@ def _child(session: Path, changes: int) -> None:
         "jumps": jumps,
         "cpu_per_change": cpu_per_change,
         "cpu_first": cpu_first,
+        "cpu_main_first": cpu_main_first,
+        "cpu_open": cpu_open,
+        "cpu_imports": cpu_imports,
+        "scene": t_scene,
+        "videos": t_videos if t_videos is not None else t_first,
         "rows": n,
         "cameras": len(model.rig),
     }
@@ -219,7 +229,16 @@ def main() -> int:
     print(f"  ... its camera images     : {_ms(r['cold_views'])}   (decoded on a worker thread)")
     print(f"frame step (playback)       : {_ms(r['steps'])}   (target <= 50 ms)")
     print(f"random jump                 : {_ms(r['jumps'])}   (target <= 50 ms)")
-    print(f"CPU time to first frame     : {r['cpu_first']:.2f} s of this process")
+    print(
+        f"  ... window and 3D scene built at {r['scene']:.2f} s, videos counted and opened at "
+        f"{r['videos']:.2f} s (worker threads, from {r['open']:.2f} s)"
+    )
+    print(
+        f"CPU time to first frame     : {r['cpu_first']:.2f} s of this process, "
+        f"{r['cpu_main_first']:.2f} s of it on the GUI thread (session+results "
+        f"{r['cpu_open']:.2f} s, window imports {r['cpu_imports'] - r['cpu_open']:.2f} s; "
+        "the rest counts and decodes videos on other threads)"
+    )
     print(
         f"CPU time per frame change   : {1000 * r['cpu_per_change']:.1f} ms of this process "
         "(all its threads; load-independent, Xvfb's share not counted)"
