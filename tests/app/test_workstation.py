@@ -424,6 +424,24 @@ def test_workstation_partial_repaints_leave_no_trails(qtbot, session):
         oy, ox = (cam.height() - img.shape[0]) // 2, (cam.width() - img.shape[1]) // 2
         view = _screen_pixels(app, cam)[oy : oy + img.shape[0], ox : ox + img.shape[1]]
         assert np.abs(view.astype(int) - img).max() <= 8
+        # the views are drawn on a worker thread while the 3D view renders: the same pixels as
+        # drawing the current frame's overlays here
+        from limbscope.app.workstation import _fit
+        from limbscope.viz.overlays import OverlayStyle, draw_overlays
+
+        g = win.scene.data.frame(model.row)
+        gt = model.truth.frame(model.truth.row_of(g.frame))
+        direct = draw_overlays(
+            _fit(win.frames.image("cam0", model.frame), (cam.width(), cam.height())),
+            model.rig["cam0"],
+            g,
+            truth=gt,
+            style=OverlayStyle(thickness=2),
+        )
+        np.testing.assert_array_equal(cam._img, direct)
+        # the readout shows this frame's values
+        v = g.angles["elbow_flexion_deg"]
+        assert f"{v:.1f}\N{DEGREE SIGN}" in win.readout.text()
         # a click on a plot jumps to the time under it (image pixels = widget pixels here)
         from PySide6 import QtCore
 
@@ -437,3 +455,20 @@ def test_workstation_partial_repaints_leave_no_trails(qtbot, session):
         assert win.jump_box.value() == model.frame == 3
     finally:
         win.close()
+
+
+def test_workstation_imports_neither_pyvista_nor_matplotlib():
+    """Launch time: ``pyvista.plotting`` imports matplotlib.pyplot (~2 s); the window needs none."""
+    code = (
+        "import sys, limbscope.app.workstation\n"
+        "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('pyvista', 'pyvistaqt', "
+        "'matplotlib'))\n"
+        "print(' '.join(bad))"
+    )
+    res = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False
+    )
+    if res.returncode != 0 and "GUI extra" in res.stderr:
+        pytest.skip("GUI extra missing")
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip() == "", f"imported: {res.stdout.strip()}"

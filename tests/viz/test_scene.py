@@ -234,6 +234,28 @@ def test_truth_drawn_and_screenshot_not_blank(tmp_path):
     assert bone_like.sum() > 20
 
 
+def test_bone_mesh_normals_point_outwards():
+    """The analytic normals of the surface of revolution: unit length, away from the axis."""
+    from limbscope.viz.scene import bone_mesh
+
+    mesh = bone_mesh(BONE_SHAPES["humerus"], n_axial=30, n_around=12)
+    pts = vtk_to_numpy(mesh.GetPoints().GetData())
+    nrm = vtk_to_numpy(mesh.GetPointData().GetNormals())
+    np.testing.assert_allclose(np.linalg.norm(nrm, axis=1), 1.0, atol=1e-6)
+    radial = pts.copy()
+    radial[:, 2] = 0.0
+    side = np.linalg.norm(radial, axis=1) > 1e-9  # not the two poles
+    assert np.all(np.sum(nrm[side, :2] * radial[side, :2], axis=1) > 0)
+    # the poles point along the axis, away from the bone
+    assert nrm[pts[:, 2].argmin(), 2] == pytest.approx(-1.0)
+    assert nrm[pts[:, 2].argmax(), 2] == pytest.approx(1.0)
+    # against a finite-difference normal of the surface at a mid-shaft point
+    i = len(pts) // 2
+    j = i + 12  # the next ring, same angle
+    along = pts[j] - pts[i]
+    assert abs(np.dot(nrm[i], along / np.linalg.norm(along))) < 0.05
+
+
 def test_ring_points_formula():
     pts = ring_points(np.zeros(3), np.array([0, 0, 1.0]), np.array([1.0, 0, 0]), 2.0, 1.0, n=4)
     np.testing.assert_allclose(pts, [[2, 0, 0], [0, 1, 0], [-2, 0, 0], [0, -1, 0]], atol=1e-12)
