@@ -83,7 +83,7 @@ BONE_SHAPES = {
 }
 # CSS colours the scene used by name under pyvista (``pyvista.Color``)
 _RED, _GREEN, _BLUE = (1.0, 0.0, 0.0), (0.0, 128 / 255, 0.0), (0.0, 0.0, 1.0)
-_BACKGROUND = (0xEF / 255, 0xF2 / 255, 0xF6 / 255)  # the middle of the former white-#dfe6ee gradient
+_BACKGROUND = (0xEF / 255, 0xF2 / 255, 0xF6 / 255)  # the middle of the former white-#dfe6ee
 _SPECULAR_POWER = 100.0  # pyvista's default, kept so the bones look as before
 
 
