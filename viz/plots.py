@@ -13,7 +13,14 @@ import math
 
 import cv2
 import numpy as np
-from limbscope.viz.review_data import ANGLE_COLUMNS, BONES, JOINTS, FrameGeometry, ReviewData
+from limbscope.viz.review_data import (
+    ANGLE_COLUMNS,
+    BONES,
+    JOINTS,
+    FrameGeometry,
+    ReviewData,
+    percentile,
+)
 from numpy.typing import NDArray
 
 __all__ = ["AnglePlots", "draw_readout", "ANGLE_LABELS"]
@@ -130,7 +137,7 @@ class AnglePlots:
             # robust range: the 5th-95th percentile widened by a quarter on each side, so a
             # few wild frames do not flatten the curve; values beyond it touch the edge
             lo, hi = (
-                (float(np.percentile(v[ok], 5)), float(np.percentile(v[ok], 95)))
+                (float(percentile(v[ok], 5)), float(percentile(v[ok], 95)))
                 if ok.any()
                 else (-90.0, 90.0)
             )

@@ -32,6 +32,7 @@ __all__ = [
     "FrameGeometry",
     "ReviewData",
     "gap_reason",
+    "percentile",
 ]
 
 #: bone -> (proximal end, distal end, joints whose ellipses it needs)
@@ -41,6 +42,29 @@ BONES: dict[str, tuple[str, str, tuple[str, ...]]] = {
     "ulna": ("ulna_proximal", "ulna_distal", ("elbow", "wrist")),
 }
 LENGTH_COLUMNS = {"humerus": "humerus_len_m", "radius": "radius_len_m", "ulna": "ulna_len_m"}
+
+
+def percentile(values: NDArray, q: float, axis: int = 0) -> NDArray:
+    """``np.percentile(values, q, axis)`` (its default linear method) by sorting.
+
+    ``np.percentile`` and ``np.median`` import ``numpy.ma`` on first use
+    (through ``np.unique``), 0.15 s of the workstation's launch.
+
+    Parameters
+    ----------
+    values : array
+        Finite values, non-empty along ``axis``.
+    q : float
+        Percentile in [0, 100].
+    """
+    a = np.sort(np.asarray(values, dtype=np.float64), axis=axis)
+    pos = (a.shape[axis] - 1) * q / 100.0
+    lo = int(np.floor(pos))
+    hi = min(lo + 1, a.shape[axis] - 1)
+    frac = pos - lo
+    low, high = np.take(a, lo, axis=axis), np.take(a, hi, axis=axis)
+    return low + (high - low) * frac
+
 
 # Display colours (RGB 0..1), shared by the 3D scene, the overlays and the screenshot.
 BONE_COLOUR = (0.93, 0.88, 0.76)

@@ -44,6 +44,7 @@ from limbscope.viz.review_data import (
     FrameGeometry,
     ReviewData,
     gap_reason,
+    percentile,
 )
 from numpy.typing import NDArray
 from vtkmodules.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray, vtk_to_numpy
@@ -707,9 +708,9 @@ class ReviewScene:
         pts = np.vstack(list(self.data.centres.values()))
         pts = pts[np.all(np.isfinite(pts), axis=1)]
         # robust statistics: a few wrong joint estimates must not shrink the arm to a speck
-        focus = np.median(pts, axis=0) if len(pts) else np.array([0.0, 0.0, 1.2])
+        focus = percentile(pts, 50) if len(pts) else np.array([0.0, 0.0, 1.2])
         span = (
-            float(np.max(np.percentile(pts, 95, axis=0) - np.percentile(pts, 5, axis=0)))
+            float(np.max(percentile(pts, 95) - percentile(pts, 5)))
             if len(pts) > 1
             else 0.5
         )

@@ -326,3 +326,16 @@ def test_cameras_drawn_as_frusta_and_whole_rig_view(tmp_path):
             ren.WorldToDisplay()
             x, y, _ = ren.GetDisplayPoint()
             assert 0 <= x <= SIZE[0] and 0 <= y <= SIZE[1]
+
+
+def test_percentile_matches_numpy():
+    from limbscope.viz.review_data import percentile
+
+    rng = np.random.default_rng(3)
+    for n in (1, 2, 3, 10, 251):
+        a = rng.normal(size=(n, 3))
+        for q in (0, 5, 50, 95, 100):
+            np.testing.assert_allclose(
+                percentile(a, q), np.percentile(a, q, axis=0), rtol=0, atol=1e-12
+            )
+        np.testing.assert_allclose(percentile(a[:, 0], 50), np.median(a[:, 0]), atol=1e-12)
