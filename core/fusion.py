@@ -414,30 +414,20 @@ class FrameFusion:
         ellipses = self._known_shape_fallback(rec, points, ellipses, known)
         ellipses = self._refine_with_axes(observations, ellipses)
         centres = {j: (None if e is None else e.centre) for j, e in ellipses.items()}
-        measured_by = {j: len(rec.views.get(j, ())) for j in JOINTS}
-        off = self._off_silhouette(observations, centres, measured_by)
-        for j in self._implausible(centres) | off:
+        for j in self._implausible(centres) | self._off_silhouette(observations, centres):
             ellipses[j] = None  # a gap rather than a wrong value
         return self._gate(ellipses)
 
     def _off_silhouette(
-        self,
-        observations: Mapping[str, ViewObservation],
-        centres: Mapping[str, NDArray | None],
-        measured_by: Mapping[str, int] | None = None,
+        self, observations: Mapping[str, ViewObservation], centres: Mapping[str, NDArray | None]
     ) -> set[str]:
-        """Joints whose 3D centre projects off the arm in other views.
+        """Joints whose 3D centre projects off the arm in some view.
 
         Two views can always be triangulated, right or wrong; every other view
         that sees the arm checks the result: the centre must project within
         :data:`SILHOUETTE_MARGIN` limb half-widths of that view's medial line.
-        One contradicting view rejects a centre that fewer than three views
-        measured (``measured_by``, default 2); a centre three or more views
-        agree on takes two contradicting views, since a single view's
-        silhouette can be cut short near the joint (by the head removal or the
-        torso) while the joint itself is right.
         """
-        votes: dict[str, int] = dict.fromkeys(centres, 0)
+        bad: set[str] = set()
         for cam in self.rig:
             obs = observations.get(cam.name)
             if obs is None or obs.medial.shape[0] < 2:
@@ -448,7 +438,7 @@ class FrameFusion:
             limit = SILHOUETTE_MARGIN * float(np.median(widths)) + self.outlier_px
             seg_a, seg_b = obs.medial[:-1], obs.medial[1:]
             for j, c in centres.items():
-                if c is None:
+                if c is None or j in bad:
                     continue
                 x = cam.project(np.asarray(c)[None, :])[0]
                 if not np.all(np.isfinite(x)):
@@ -462,9 +452,8 @@ class FrameFusion:
                 )
                 dist = float(np.min(np.linalg.norm(seg_a + t[:, None] * d - x, axis=1)))
                 if dist > limit:
-                    votes[j] += 1
-        need = {j: (2 if (measured_by or {}).get(j, 2) >= 3 else 1) for j in centres}
-        return {j for j, v in votes.items() if v >= need[j]}
+                    bad.add(j)
+        return bad
 
     def _learn_shapes(
         self, rec: JointReconstruction, ellipses: Mapping[str, JointEllipse | None]

@@ -168,28 +168,14 @@ def test_length_ratio_elbows_give_way_to_bent_arm_lengths(rig):
     assert fusion._segment_lengths() == pytest.approx((0.282, 0.26))
 
 
-def _limb_obs(cam: Camera, through: np.ndarray) -> ViewObservation:
-    """A view whose horizontal medial line passes through pixel ``through`` (limb 8 px wide)."""
-    none = dict.fromkeys(("shoulder", "elbow", "wrist"))
-    x, y = through
-    medial = np.array([[x - 60.0, y], [x, y], [x + 60.0, y]])
-    pts = dict(none, elbow=np.array([[x, y - 4.0], [x, y + 4.0]]))
-    return ViewObservation(cam.name, 0, pts, dict.fromkeys(none, 0.5), dict.fromkeys(none, ""),
-                           medial, np.zeros((0, 2)), 0)
-
-
-@pytest.mark.parametrize(
-    ("measured_by", "contradicting", "rejected"),
-    [(2, 0, False), (2, 1, True), (3, 1, False), (3, 2, True)],
-)
-def test_silhouette_check_needs_two_views_against_three(rig, measured_by, contradicting, rejected):
-    """One view whose silhouette misses a joint rejects a two-view centre, not a three-view one."""
+@pytest.mark.parametrize(("scale", "flagged"), [(1.1, set()), (0.8, {"elbow"}), (1.2, {"elbow"})])
+def test_segment_length_check(rig, scale, flagged):
+    """A segment 20 % off its running length marks its distal joint (the centre
+    noise is about 7 % of a segment); 10 % is noise."""
     fusion = FrameFusion(rig, "right")
-    X = np.array([0.2, 0.2, 1.4])
-    obs = {}
-    for i, cam in enumerate(rig):
-        p = cam.project(X[None])[0]
-        # limit = 2 half-widths (4 px) + outlier_px: 100 px off the medial line contradicts
-        obs[cam.name] = _limb_obs(cam, p + (0.0, 100.0) if i < contradicting else p)
-    off = fusion._off_silhouette(obs, {"elbow": X}, {"elbow": measured_by})
-    assert (off == {"elbow"}) is rejected
+    for _ in range(10):
+        fusion.lengths["upper"].append(0.28)
+        fusion.shoulder_track.append(np.array([0.2, 0.0, 1.4]))
+    S = np.array([0.2, 0.0, 1.4])
+    E = S + scale * 0.28 * np.array([0.0, 0.0, -1.0])
+    assert fusion._implausible({"shoulder": S, "elbow": E, "wrist": None}) == flagged
