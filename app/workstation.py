@@ -1,4 +1,4 @@
-"""The review workstation window (PySide6 + pyvistaqt; the optional ``gui`` extra).
+"""The review workstation window (PySide6 + VTK's Qt widget; the optional ``gui`` extra).
 
 Layout, as in ``viz.screenshot.WindowLayout``: the interactive 3D scene top
 left, the camera views with overlays top right, the six angle plots
@@ -18,7 +18,7 @@ import os
 import sys
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -29,19 +29,22 @@ from numpy.typing import NDArray
 
 try:
     from PySide6 import QtCore, QtGui, QtWidgets
-    from pyvistaqt import QtInteractor
 except ImportError as exc:  # the optional extra is missing
     raise LimbscopeError(
         f"the workstation needs the GUI extra ({exc.name} is not installed): "
         "pip install 'limbscope[gui]'"
     ) from None
-
 from limbscope.app.review_model import ReviewModel, open_review
 from limbscope.viz.frame_source import FrameSource
 from limbscope.viz.overlays import OverlayStyle, blank_view, draw_overlays
 from limbscope.viz.plots import AnglePlots
 from limbscope.viz.review_data import ANGLE_COLUMNS, BONES, JOINTS
 from limbscope.viz.scene import ReviewScene, SceneStyle
+
+# VTK's own Qt widget (it binds to the PySide6 imported above), not pyvistaqt: pyvistaqt imports
+# pyvista.plotting and with it matplotlib, about 2 s of launch; the scene is plain VTK (viz.scene)
+from vtkmodules.qt.QVTKRenderWindowInteractor import QVTKRenderWindowInteractor
+from vtkmodules.vtkInteractionStyle import vtkInteractorStyleTrackballCamera
 
 __all__ = ["Workstation", "run_workstation"]
 
@@ -55,6 +58,25 @@ _KEYS_HELP = (
     "Angle plots: click to jump to that time."
 )
 _STEP_KEYS = {QtCore.Qt.Key.Key_Right: 1, QtCore.Qt.Key.Key_Left: -1}
+
+
+def _fit_size(box: tuple[int, int], w: int, h: int) -> tuple[int, int]:
+    """Size a ``w x h`` image is shown at in a ``box = (width, height)`` (aspect kept)."""
+    sc = min(box[0] / w, box[1] / h)
+    return max(1, round(w * sc)), max(1, round(h * sc))
+
+
+def _fit(img: NDArray | None, box: tuple[int, int]) -> NDArray | None:
+    """``img`` resized to fit ``box = (width, height)`` (aspect kept); ``None`` stays ``None``."""
+    if img is None:
+        return None
+    h, w = img.shape[:2]
+    size = _fit_size(box, w, h)
+    if abs(size[0] - w) <= 1 and abs(size[1] - h) <= 1:
+        return img
+    # bilinear down to half size (area averaging at non-integer ratios costs ~5x more)
+    interp = cv2.INTER_AREA if size[0] < w / 2 else cv2.INTER_LINEAR
+    return cv2.resize(img, size, interpolation=interp)
 
 
 class _ImageView(QtWidgets.QWidget):
@@ -78,27 +100,19 @@ class _ImageView(QtWidgets.QWidget):
         )
         self.setAttribute(QtCore.Qt.WidgetAttribute.WA_OpaquePaintEvent)
         self._shape: tuple[int, int] = (1, 1)  # (h, w) of the image clicks are reported in
-        self._img: NDArray | None = None  # what is shown (the QImage reads its buffer)
+        self._img: NDArray | None = None  # what is shown (BGR)
+        self._buf: NDArray | None = None  # the same as BGRA: the QImage reads this buffer
         self._qimg: QtGui.QImage | None = None
         self._note = ""
 
     # ------------------------------------------------------------ images
     def fit_size(self, w: int, h: int) -> tuple[int, int]:
         """Size an image of ``w x h`` is shown at (aspect kept)."""
-        s = min(self.width() / w, self.height() / h)
-        return max(1, round(w * s)), max(1, round(h * s))
+        return _fit_size((self.width(), self.height()), w, h)
 
     def fit(self, img: NDArray | None) -> NDArray | None:
         """``img`` resized to fit the widget (aspect kept); ``None`` stays ``None``."""
-        if img is None:
-            return None
-        h, w = img.shape[:2]
-        size = self.fit_size(w, h)
-        if abs(size[0] - w) <= 1 and abs(size[1] - h) <= 1:
-            return img
-        # bilinear down to half size (area averaging at non-integer ratios costs ~5x more)
-        interp = cv2.INTER_AREA if size[0] < w / 2 else cv2.INTER_LINEAR
-        return cv2.resize(img, size, interpolation=interp)
+        return _fit(img, (self.width(), self.height()))
 
     def show_image(
         self,
@@ -122,7 +136,10 @@ class _ImageView(QtWidgets.QWidget):
         h, w = img.shape[:2]
         same = self._img is not None and self._img.shape == img.shape and src == (h, w)
         self._img = img
-        self._qimg = QtGui.QImage(img.data, w, h, 3 * w, QtGui.QImage.Format.Format_BGR888)
+        # 32-bit pixels, the window's own format (B, G, R, 255 in memory = Format_RGB32 on the
+        # little-endian machines Qt runs on): Qt paints them without converting each repaint
+        self._buf = cv2.cvtColor(img, cv2.COLOR_BGR2BGRA)
+        self._qimg = QtGui.QImage(self._buf.data, w, h, 4 * w, QtGui.QImage.Format.Format_RGB32)
         self._shape = source_shape or src
         self._note = ""
         if dirty is not None and same:  # dirty boxes are in the (unscaled) image's pixels
@@ -186,6 +203,93 @@ class _ImageView(QtWidgets.QWidget):
         self.clicked.emit((pos.x() - t.x()) * w / t.width(), (pos.y() - t.y()) * h / t.height())
 
 
+class _Readout(QtWidgets.QWidget):
+    """The current frame's angles and bone lengths, one plain-text label per value.
+
+    A rich-text label re-lays out its whole HTML table on every frame (about
+    8 ms); here a frame change sets only the labels whose text changed, and
+    their fixed column keeps the layout still.
+    """
+
+    GAP = QtGui.QColor(204, 51, 51)
+
+    def __init__(self, parent: QtWidgets.QWidget | None = None) -> None:
+        super().__init__(parent)
+        from limbscope.viz.plots import ANGLE_LABELS
+
+        self.setMinimumWidth(180)
+        self.setSizePolicy(
+            QtWidgets.QSizePolicy.Policy.Ignored, QtWidgets.QSizePolicy.Policy.Ignored
+        )
+        grid = QtWidgets.QGridLayout(self)
+        grid.setContentsMargins(6, 4, 6, 4)
+        grid.setVerticalSpacing(1)
+        self._title = QtWidgets.QLabel(self)
+        bold = self._title.font()
+        bold.setBold(True)
+        self._title.setFont(bold)
+        self._when = QtWidgets.QLabel(self)
+        grid.addWidget(self._title, 0, 0, 1, 2)
+        grid.addWidget(self._when, 1, 0, 1, 2)
+        self._values: dict[str, QtWidgets.QLabel] = {}
+        names = [(c, ANGLE_LABELS[c]) for c in ANGLE_COLUMNS]
+        names += [(b, f"{b} length") for b in BONES]
+        width = self.fontMetrics().horizontalAdvance("-888.8\N{DEGREE SIGN}") + 6
+        for r, (key, text) in enumerate(names, start=2):
+            grid.addWidget(QtWidgets.QLabel(text, self), r, 0)
+            val = QtWidgets.QLabel(self)
+            val.setAlignment(QtCore.Qt.AlignmentFlag.AlignRight)
+            val.setFixedWidth(width)  # a value of another width must not re-lay out the grid
+            grid.addWidget(val, r, 1)
+            self._values[key] = val
+        self._missing = QtWidgets.QLabel(self)
+        self._missing.setWordWrap(True)
+        grid.addWidget(self._missing, len(names) + 2, 0, 1, 2)
+        grid.setRowStretch(len(names) + 3, 1)
+        grid.setColumnStretch(0, 1)
+        for lab in (self._missing, *self._values.values()):
+            lab.setSizePolicy(
+                QtWidgets.QSizePolicy.Policy.Ignored, lab.sizePolicy().verticalPolicy()
+            )
+        self._set_colour(self._missing, True)
+
+    @staticmethod
+    def _set(lab: QtWidgets.QLabel, text: str) -> None:
+        if lab.text() != text:
+            lab.setText(text)
+
+    def _set_colour(self, lab: QtWidgets.QLabel, gap: bool) -> None:
+        if lab.property("gap") == gap:
+            return
+        lab.setProperty("gap", gap)
+        pal = lab.palette()
+        colour = self.GAP if gap else self.palette().color(QtGui.QPalette.ColorRole.WindowText)
+        pal.setColor(QtGui.QPalette.ColorRole.WindowText, colour)
+        lab.setPalette(pal)
+
+    def show_frame(self, g: Any, title: str) -> None:
+        """Show frame geometry ``g``'s angles and lengths ('gap' in red where undefined)."""
+        self._set(self._title, title)
+        self._set(self._when, f"frame {g.frame}   t = {g.time_s:.2f} s")
+        for col in ANGLE_COLUMNS:
+            v = g.angles[col]
+            ok = bool(np.isfinite(v))
+            self._set(self._values[col], f"{v:.1f}\N{DEGREE SIGN}" if ok else "gap")
+            self._set_colour(self._values[col], not ok)
+        for bone in BONES:
+            v = g.lengths[bone]
+            ok = bool(np.isfinite(v))
+            self._set(self._values[bone], f"{v * 100:.1f} cm" if ok else "gap")
+            self._set_colour(self._values[bone], not ok)
+        missing = [j for j in JOINTS if g.ellipses[j] is None]
+        self._set(self._missing, f"not estimated: {', '.join(missing)}" if missing else "")
+
+    def text(self) -> str:
+        """Everything shown, one label a line (tests)."""
+        labs = self.findChildren(QtWidgets.QLabel)
+        return "\n".join(lab.text() for lab in labs)
+
+
 class Workstation(QtWidgets.QMainWindow):
     """The review window for one ``ReviewModel``.
 
@@ -217,6 +321,7 @@ class Workstation(QtWidgets.QMainWindow):
         self._pending: set[int] = set()
         self._generation = 0  # bumped per model: late results of an old one are dropped
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="limbscope-decode")
+        self._draw_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="limbscope-draw")
         self._images_ready.connect(self._on_images_ready)
         self._frames_opened.connect(self._on_frames_opened)
         self._decode_failed.connect(self._on_decode_failed)
@@ -243,15 +348,22 @@ class Workstation(QtWidgets.QMainWindow):
     # ------------------------------------------------------------------ layout
     def _build_ui(self) -> None:
         self.setWindowTitle("limbscope review")
-        # No anti-aliasing (pyvista's 8x MSAA, or FXAA, doubles a software-GL render) and no
-        # periodic re-render: the scene renders when the frame or the view changes.
-        self.plotter = QtInteractor(self, multi_samples=0, auto_update=False)
-        # Its own native window: a QOpenGLWidget in the main window's widget tree makes Qt
-        # compose the WHOLE window with OpenGL on every repaint of any widget (a full-window
-        # software-GL pass per frame change); native, the camera views and plots repaint as
-        # plain raster regions and only the 3D view goes through GL.
-        self.plotter.setAttribute(QtCore.Qt.WidgetAttribute.WA_NativeWindow)
-        self.plotter.interactor.installEventFilter(self)
+        # VTK's QWidget-based interactor is its own native window: a QOpenGLWidget in the main
+        # window's widget tree makes Qt compose the WHOLE window with OpenGL on every repaint of
+        # any widget (a full-window software-GL pass per frame change); native, the camera views
+        # and plots repaint as plain raster regions and only the 3D view goes through GL.
+        self.view3d = QVTKRenderWindowInteractor(self)
+        self.render_window = self.view3d.GetRenderWindow()
+        # No anti-aliasing (MSAA or FXAA doubles a software-GL render) and no periodic
+        # re-render: the scene renders when the frame or the view changes.
+        self.render_window.SetMultiSamples(0)
+        style = vtkInteractorStyleTrackballCamera()
+        # VTK's one-letter keys (e quits, w wireframe, s surface ...) are not this window's:
+        # an observer on the style's CharEvent replaces its default key handling
+        style.AddObserver("CharEvent", lambda *_: None)
+        self.view3d.SetInteractorStyle(style)
+        self.view3d.Initialize()
+        self.view3d.installEventFilter(self)
         self.camera_grid = QtWidgets.QWidget(self)
         self.camera_layout = QtWidgets.QGridLayout(self.camera_grid)
         self.camera_layout.setContentsMargins(0, 0, 0, 0)
@@ -259,15 +371,9 @@ class Workstation(QtWidgets.QMainWindow):
         self.camera_labels: dict[str, _ImageView] = {}
         self.plots_label = _ImageView(self)
         self.plots_label.clicked.connect(self._plot_clicked)
-        self.readout = QtWidgets.QLabel(self)
-        self.readout.setTextFormat(QtCore.Qt.TextFormat.RichText)
-        self.readout.setAlignment(QtCore.Qt.AlignmentFlag.AlignTop)
-        self.readout.setMinimumWidth(180)
-        self.readout.setSizePolicy(  # its text changes per frame: no relayout for that
-            QtWidgets.QSizePolicy.Policy.Ignored, QtWidgets.QSizePolicy.Policy.Ignored
-        )
+        self.readout = _Readout(self)
         top = QtWidgets.QSplitter(QtCore.Qt.Orientation.Horizontal)
-        top.addWidget(self.plotter.interactor)
+        top.addWidget(self.view3d)
         top.addWidget(self.camera_grid)
         top.setSizes([550, 450])
         bottom = QtWidgets.QSplitter(QtCore.Qt.Orientation.Horizontal)
@@ -328,7 +434,7 @@ class Workstation(QtWidgets.QMainWindow):
         act.triggered.connect(self.close)
         view_menu = self.menuBar().addMenu("&View")
         act = view_menu.addAction("Show the whole &rig")
-        act.triggered.connect(lambda: (self.scene.view_whole_rig(), self.plotter.render()))
+        act.triggered.connect(lambda: (self.scene.view_whole_rig(), self.scene.render()))
         self.ghosts_action = view_menu.addAction("&Ghosts of frames -5, +5")
         self.truth_action = view_menu.addAction("Phantom ground &truth")
         for a, key in ((self.ghosts_action, "ghosts"), (self.truth_action, "truth")):
@@ -339,7 +445,7 @@ class Workstation(QtWidgets.QMainWindow):
         act.setShortcut(QtGui.QKeySequence("E"))
         act.triggered.connect(self.show_engine_2d)
         act = view_menu.addAction("&Reset 3D view")
-        act.triggered.connect(lambda: (self.scene.reset_view(), self.plotter.render()))
+        act.triggered.connect(lambda: (self.scene.reset_view(), self.scene.render()))
 
         help_menu = self.menuBar().addMenu("&Help")
         help_menu.addAction("&Keys and mouse").triggered.connect(self._show_keys)
@@ -363,12 +469,13 @@ class Workstation(QtWidgets.QMainWindow):
         self._pending.clear()
         self._observations, self._observations_frame = {}, None
         self.model = model
-        self.plotter.clear_actors()  # keeps the lights (clear() removes them)
+        if self.scene is not None:
+            self.scene.close()  # removes the old session's renderer from the window
         self.scene = ReviewScene(
             model.data,
             model.rig,
             truth=model.truth,
-            plotter=self.plotter,
+            render_window=self.render_window,
             style=SceneStyle(ghosts=(-5, 5)),
         )
         self.frames = None
@@ -446,15 +553,16 @@ class Workstation(QtWidgets.QMainWindow):
         t0 = time.perf_counter()
         m = self.model
         g = self.scene.set_frame(row)
-        self.plotter.render()
+        views = self._start_views(row, g)  # drawn while the 3D view renders
+        self.scene.render()
         for w, v in ((self.slider, row), (self.jump_box, g.frame)):
             w.blockSignals(True)
             w.setValue(v)
             w.blockSignals(False)
         self.time_label.setText(f"t = {g.time_s:.2f} s")
-        self._update_cameras(row, g)
+        self._update_cameras(row, g, views)
         self._update_plots(row)
-        self.readout.setText(_readout_html(g, m.title))
+        self.readout.show_frame(g, m.title)
         self.last_update_s = time.perf_counter() - t0
         self.frames_shown += 1
         if m.playing and self.frames is not None:
@@ -465,10 +573,47 @@ class Workstation(QtWidgets.QMainWindow):
                 self._pending.update(ks)
                 self._pool.submit(self._read_ahead, self._generation, self.frames, ks)
 
-    def _update_cameras(self, row: int, g: Any) -> None:
+    def _start_views(self, row: int, g: Any) -> Future | None:
+        """Draw row ``row``'s camera views with overlays on a worker thread (None: not decoded).
+
+        ``_on_row`` starts this before the 3D render and collects it after: the
+        OpenCV drawing runs while VTK renders (both release the GIL).
+        """
         m = self.model
         k = int(m.data.frames[row])
         if self.frames is None or not self.frames.cached(k):
+            return None
+        gt = None
+        if m.truth is not None:
+            try:
+                gt = m.truth.frame(m.truth.row_of(g.frame))
+            except ValueError:
+                gt = None
+        obs = self._observations if self._observations_frame == k else {}
+        work = [
+            (name, m.rig[name], (lab.width(), lab.height()), obs.get(name))
+            for name, lab in self.camera_labels.items()
+        ]
+        frames, style = self.frames, OverlayStyle(thickness=2)
+
+        def draw() -> dict[str, NDArray]:
+            # at display size: crisp, cheap
+            return {
+                name: draw_overlays(
+                    _fit(frames.image(name, k), box), cam, g, truth=gt, observation=ob, style=style
+                )
+                for name, cam, box, ob in work
+            }
+
+        return self._draw_pool.submit(draw)
+
+    def _update_cameras(self, row: int, g: Any, views: Future | None = None) -> None:
+        """Show row ``row``'s camera views: ``views`` from ``_start_views``, else drawn now."""
+        m = self.model
+        k = int(m.data.frames[row])
+        if views is None:
+            views = self._start_views(row, g)
+        if views is None:
             # not decoded yet: say so now, decode off the GUI thread, redraw when ready
             what = "opening videos" if self.frames is None else f"decoding frame {k}"
             for name, lab in self.camera_labels.items():
@@ -481,18 +626,8 @@ class Workstation(QtWidgets.QMainWindow):
                 self._pending.add(k)
                 self._pool.submit(self._decode, self._generation, self.frames, k)
             return
-        gt = None
-        if m.truth is not None:
-            try:
-                gt = m.truth.frame(m.truth.row_of(g.frame))
-            except ValueError:
-                gt = None
-        style = OverlayStyle(thickness=2)
-        for name, lab in self.camera_labels.items():
-            cam = m.rig[name]
-            img = lab.fit(self.frames.image(name, k))  # draw at display size: crisp, cheap
-            obs = self._observations.get(name) if self._observations_frame == k else None
-            lab.show_image(draw_overlays(img, cam, g, truth=gt, observation=obs, style=style))
+        for name, img in views.result().items():
+            self.camera_labels[name].show_image(img)
         self.views_shown += 1
         if self._thread is not None and self._thread.ident is None:
             self._thread.start()  # after the first views: not competing with the launch
@@ -583,7 +718,7 @@ class Workstation(QtWidgets.QMainWindow):
 
     def _set_layer(self, key: str, on: bool) -> None:
         self.scene.set_layers(**{key: on})
-        self.plotter.render()
+        self.scene.render()
 
     def show_engine_2d(self) -> None:
         """Re-run the engine's 2D stage on the current frame and overlay it (until it changes)."""
@@ -690,7 +825,7 @@ class Workstation(QtWidgets.QMainWindow):
         """Save the window as shown (3D view included) to a PNG."""
         from limbscope.viz.screenshot import write_png
 
-        self.plotter.render()
+        self.scene.render()
         img = self.grab().toImage().convertToFormat(QtGui.QImage.Format.Format_RGB888)
         w, h = img.width(), img.height()
         arr = np.frombuffer(img.constBits(), np.uint8).reshape(h, img.bytesPerLine())[:, : 3 * w]
@@ -714,32 +849,16 @@ class Workstation(QtWidgets.QMainWindow):
         self._relayout.stop()
         self._generation += 1
         self._pool.shutdown(wait=True, cancel_futures=True)
+        self._draw_pool.shutdown(wait=True)
         self._stop_prefetch()
         if self.frames is not None:
             self.frames.close()
         if self.model is not None:
             self.model.disconnect(self._on_row)
-        self.plotter.close()
+        if self.scene is not None:
+            self.scene.close()
+        self.view3d.Finalize()
         super().closeEvent(ev)
-
-
-def _readout_html(g: Any, title: str) -> str:
-    from limbscope.viz.plots import ANGLE_LABELS
-
-    rows = [f"<b>{title}</b>", f"frame {g.frame} &nbsp; t = {g.time_s:.2f} s", "<table>"]
-    for col in ANGLE_COLUMNS:
-        v = g.angles[col]
-        val = f"{v:.1f}&deg;" if np.isfinite(v) else "<span style='color:#c33'>gap</span>"
-        rows.append(f"<tr><td>{ANGLE_LABELS[col]}</td><td align=right>&nbsp;{val}</td></tr>")
-    for bone in BONES:
-        v = g.lengths[bone]
-        val = f"{v * 100:.1f} cm" if np.isfinite(v) else "<span style='color:#c33'>gap</span>"
-        rows.append(f"<tr><td>{bone} length</td><td align=right>&nbsp;{val}</td></tr>")
-    rows.append("</table>")
-    missing = [j for j in JOINTS if g.ellipses[j] is None]
-    if missing:
-        rows.append(f"<span style='color:#c33'>not estimated: {', '.join(missing)}</span>")
-    return "<br>".join(rows[:2]) + "".join(rows[2:])
 
 
 def _check_display() -> None:
