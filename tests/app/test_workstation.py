@@ -285,6 +285,39 @@ def test_workstation_window_under_xvfb(qtbot, session, tmp_path, monkeypatch):
         qtbot.waitUntil(
             lambda: win.views_shown > views or win.frames.cached(GAP_FRAME), timeout=10000
         )
+        # the 3D view rotates on a left-button drag (VTK's trackball camera), and VTK's
+        # one-letter keys (q: exit, w: wireframe) do nothing
+        from PySide6 import QtGui
+
+        cam = win.scene.renderer.GetActiveCamera()
+        before = np.array(cam.GetPosition())
+        view = win.view3d
+        c = QtCore.QPointF(view.width() / 2, view.height() / 2)
+
+        def mouse(kind, pos, buttons):
+            ev = QtGui.QMouseEvent(
+                kind,
+                pos,
+                view.mapToGlobal(pos),
+                QtCore.Qt.MouseButton.LeftButton,
+                buttons,
+                QtCore.Qt.KeyboardModifier.NoModifier,
+            )
+            QtWidgets.QApplication.sendEvent(view, ev)
+
+        left = QtCore.Qt.MouseButton.LeftButton
+        mouse(QtCore.QEvent.Type.MouseButtonPress, c, left)
+        for dx in range(10, 110, 10):
+            mouse(QtCore.QEvent.Type.MouseMove, c + QtCore.QPointF(dx, 0), left)
+        mouse(
+            QtCore.QEvent.Type.MouseButtonRelease,
+            c + QtCore.QPointF(100, 0),
+            QtCore.Qt.MouseButton.NoButton,
+        )
+        assert np.linalg.norm(np.array(cam.GetPosition()) - before) > 1e-3
+        for key in (QtCore.Qt.Key.Key_W, QtCore.Qt.Key.Key_Q):  # (E is the engine-2D shortcut)
+            qtbot.keyClick(view, key)
+        assert win.isVisible() and win.scene.bones["humerus"].GetProperty().GetRepresentation() == 2
         win.play_button.click()
         qtbot.waitUntil(lambda: model.row != GAP_FRAME, timeout=5000)
         win.play_button.click()
