@@ -177,7 +177,11 @@ def frame_result(
 
 
 class _Running:
-    """Streaming min / max / mean / variance (Welford) of the finite values seen."""
+    """Streaming min / max / mean / variance (Welford) of the finite values seen.
+
+    Also the largest and smallest value next to a gap (a non-finite value, in
+    the order added), for the ROM's gap margins.
+    """
 
     def __init__(self) -> None:
         self.n = 0
@@ -185,10 +189,22 @@ class _Running:
         self.m2 = 0.0
         self.min = math.inf
         self.max = -math.inf
+        self._last: float | None = None  # previous value; None before the first
+        self.gap_hi = -math.inf
+        self.gap_lo = math.inf
+
+    def _at_gap(self, value: float) -> None:
+        self.gap_hi = max(self.gap_hi, value)
+        self.gap_lo = min(self.gap_lo, value)
 
     def add(self, value: float) -> None:
+        last, self._last = self._last, value
         if not math.isfinite(value):
+            if last is not None and math.isfinite(last):
+                self._at_gap(last)
             return
+        if last is not None and not math.isfinite(last):
+            self._at_gap(value)
         self.n += 1
         delta = value - self.mean
         self.mean += delta / self.n
@@ -200,8 +216,14 @@ class _Running:
         if self.n == 0:
             return {"min": None, "max": None, "range": None, "n": 0}
         d = _DECIMALS["deg"]
-        return {"min": round(self.min, d), "max": round(self.max, d),
-                "range": round(self.max - self.min, d), "n": self.n}
+        out: dict[str, float | int | None] = {
+            "min": round(self.min, d), "max": round(self.max, d),
+            "range": round(self.max - self.min, d), "n": self.n,
+        }
+        if math.isfinite(self.gap_hi):
+            out["gap_margin_max"] = round(self.max - self.gap_hi, d)
+            out["gap_margin_min"] = round(self.gap_lo - self.min, d)
+        return out
 
     def moments(self) -> dict[str, float | int | None]:
         if self.n == 0:
@@ -244,7 +266,11 @@ class ResultsWriter:
     Notes
     -----
     Besides the FORMATS.md keys: ``limbscope_version``; ``rom[col]["n"]``
-    (valid frames); ``bone_length_m[bone]["var"]`` is the population variance
+    (valid frames); ``rom[col]["gap_margin_max"]`` / ``["gap_margin_min"]``
+    (degrees, only when the column has a gap: how far the largest / smallest
+    value next to a gap lies from the maximum / minimum; 0 means the extreme
+    itself borders a gap, so the true extreme may lie in it);
+    ``bone_length_m[bone]["var"]`` is the population variance
     (numpy ``ddof=0``) of the per-frame lengths; ``frames_all_joints``
     (frame sets with all three joints); ``time_s`` ``{"start", "end"}``.
     """

@@ -26,10 +26,10 @@ mean something for movements the protocol asked for.
 
 A gap in an angle series (frames the engine could not estimate) can hide the
 movement's extreme: the measured maximum is then only a lower bound of the
-true one (the minimum an upper bound).  :func:`extreme_at_gap` tells when a
-gap adjoins a measured value within the flag tolerance of the extreme; a
-"reduced" verdict is then not conclusive (a "within norm" verdict stays valid:
-the true extreme can only lie further out).
+true one (the minimum an upper bound).  :func:`extreme_at_gap` tells, from
+the summary's gap margins, when a gap adjoins a measured value within the flag
+tolerance of the extreme; a "reduced" verdict is then not conclusive (a
+"within norm" verdict stays valid: the true extreme can only lie further out).
 """
 
 from __future__ import annotations
@@ -38,9 +38,6 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
-
-import numpy as np
-from numpy.typing import ArrayLike
 
 FLAG_TOLERANCE_DEG = 10.0
 #: Bone-length change between visits worth a second look: half an inch, the
@@ -104,33 +101,28 @@ class Measure:
         return value > self.normal + FLAG_TOLERANCE_DEG
 
 
-def extreme_at_gap(series: ArrayLike, endpoint: str,
+def extreme_at_gap(entry: Mapping[str, Any], endpoint: str,
                    tolerance: float = FLAG_TOLERANCE_DEG) -> bool:
-    """Whether the ``endpoint`` ("min", "max" or "range") of ``series`` may lie in a gap.
+    """Whether the ``endpoint`` ("min", "max" or "range") of a ROM entry may lie in a gap.
 
-    True when some measured value next to a gap (a run of NaN, at either end
-    of the series too) is within ``tolerance`` of the measured extreme: the
+    ``entry`` is one column of a summary's ``rom``.  True when a measured
+    value next to a gap of the series is within ``tolerance`` of the measured
+    extreme (``gap_margin_max`` / ``gap_margin_min``, core.results): the
     movement was near its extreme when the estimate was lost, so the true
     extreme may lie beyond the measured one by more than the tolerance.
-    False for a series without gaps or without any measured value.
+    False for a series without gaps, and for a summary written before the
+    margins existed (nothing to go on).
     """
-    y = np.asarray(series, dtype=float)
-    ok = np.isfinite(y)
-    if not ok.any() or ok.all():
-        return False
-    gap = ~ok
-    edge = np.zeros_like(ok)
-    edge[:-1] |= gap[1:]
-    edge[1:] |= gap[:-1]
-    near = y[edge & ok]
-    hi = bool(np.any(near >= np.max(y[ok]) - tolerance))
-    lo = bool(np.any(near <= np.min(y[ok]) + tolerance))
+    hi = entry.get("gap_margin_max")
+    lo = entry.get("gap_margin_min")
+    near_max = hi is not None and hi <= tolerance
+    near_min = lo is not None and lo <= tolerance
     if endpoint == "max":
-        return hi
+        return near_max
     if endpoint == "min":
-        return lo
+        return near_min
     if endpoint == "range":
-        return hi or lo
+        return near_max or near_min
     raise ValueError(f"Invalid endpoint {endpoint!r}. Allowed values are min, max, range.")
 
 
@@ -190,17 +182,27 @@ class Change:
     """A change of one measure between two visits."""
 
     delta: float | None
-    flag: str  # "" | "IMPROVED" | "WORSE"
+    flag: str  # "" | "IMPROVED" | "WORSE" | "GAP"
 
 
-def change(m: Measure, new: float | None, old: float | None, mdc: float) -> Change:
-    """``new - old`` and its flag: only a change larger than ``mdc`` is flagged."""
+def change(m: Measure, new: float | None, old: float | None, mdc: float, *,
+           new_at_gap: bool = False, old_at_gap: bool = False) -> Change:
+    """``new - old`` and its flag: only a change larger than ``mdc`` is flagged.
+
+    A value whose extreme may lie in a gap (:func:`extreme_at_gap`) is a
+    worst case: the true value is as good or better (a maximum only grows, a
+    minimum only falls, a range only widens).  So a WORSE change whose newer
+    value is at a gap, or an IMPROVED one whose older value is, is flagged
+    "GAP" instead: the data cannot tell.
+    """
     if new is None or old is None:
         return Change(None, "")
     delta = new - old + 0.0
     if abs(delta) <= mdc:
         return Change(delta, "")
     better = delta > 0 if m.better == "higher" else delta < 0
+    if (new_at_gap and not better) or (old_at_gap and better):
+        return Change(delta, "GAP")
     return Change(delta, "IMPROVED" if better else "WORSE")
 
 

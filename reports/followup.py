@@ -28,6 +28,7 @@ from limbscope.reports.clinical import (
     Measure,
     bone_stats,
     change,
+    extreme_at_gap,
     mdc_table,
 )
 from limbscope.reports.model import FollowupVisit
@@ -92,17 +93,19 @@ def header(visits: Sequence[FollowupVisit]) -> list[Flowable]:
 def measure_block(m: Measure, visits: Sequence[FollowupVisit], mdc: float) -> Flowable:
     """One measure: per-visit value and changes (left), trend plot (right)."""
     values = [m.value(v.summary.get("rom", {})) for v in visits]
+    at_gap = [extreme_at_gap(v.summary.get("rom", {}).get(m.column, {}), m.endpoint)
+              for v in visits]
     rows: list[list[Any]] = [["Visit", "Value", "vs baseline", "vs previous"]]
     flagged = []
     for i, value in enumerate(values):
         cells = []
-        for col, ref in ((2, values[0]), (3, values[i - 1] if i else None)):
+        for col, j in ((2, 0), (3, i - 1)):
             if i == 0:
                 cells.append("baseline" if col == 2 else "-")
                 continue
-            ch = change(m, value, ref, mdc)
+            ch = change(m, value, values[j], mdc, new_at_gap=at_gap[i], old_at_gap=at_gap[j])
             cells.append(f"{num(ch.delta, signed=True)} {ch.flag}".strip())
-            if ch.flag:
+            if ch.flag in ("IMPROVED", "WORSE"):
                 flagged.append((col, i + 1))
         rows.append([f"{_label(i)} {visits[i].visit.date_text[:10]}", num(value), *cells])
     half = CONTENT_WIDTH / 2
@@ -182,7 +185,10 @@ def followup_story(visits: Sequence[FollowupVisit],
     story: list[Flowable] = header(vs)
     story.append(para("Range of motion by visit", "h2"))
     story.append(para("IMPROVED / WORSE: the change exceeds the minimal detectable change; "
-                      "smaller changes are not flagged. Degrees.", "small"))
+                      "smaller changes are not flagged. GAP: it would be flagged, but the "
+                      "visit it hinges on lost the movement near its extreme in a gap of the "
+                      "recording, so the true value may be better and the data cannot tell. "
+                      "Degrees.", "small"))
     for m in MEASURES:
         story += [measure_block(m, vs, table_mdc[m.key]), Spacer(1, 2 * mm)]
     story += dof_per_visit(vs)

@@ -20,7 +20,6 @@ from limbscope.reports.clinical import (
 from limbscope.reports.model import ReportImage, SessionReportData, VisitInfo
 from limbscope.reports.plots import runs, time_series
 from limbscope.reports.styles import CONTENT_WIDTH, esc, num, para, table
-from numpy.typing import NDArray
 from reportlab.lib.units import mm
 from reportlab.platypus import Flowable, Image, KeepTogether, Spacer, Table
 
@@ -66,13 +65,12 @@ def header(visit: VisitInfo, title: str, report_version: str) -> list[Flowable]:
     return [para(esc(title), "title"), t]
 
 
-def rom_table(summary: Mapping[str, Any],
-              angles: Mapping[str, NDArray[np.float64]] | None = None) -> list[Flowable]:
+def rom_table(summary: Mapping[str, Any]) -> list[Flowable]:
     """Clinical measures with normative ranges and flags.
 
-    With the angle series (``angles``), a reduction whose extreme may lie in a
-    gap of the series (:func:`~limbscope.reports.clinical.extreme_at_gap`) is
-    shown as "gap at extreme" instead of "REDUCED": the data cannot tell.
+    A reduction whose extreme may lie in a gap of the series
+    (:func:`~limbscope.reports.clinical.extreme_at_gap`) is shown as "gap at
+    extreme" instead of "REDUCED": the data cannot tell.
     """
     rom = summary.get("rom", {})
     rows: list[list[Any]] = [["Measure", "Thesis DoF", "Measured", "Normative", "Source", "Flag"]]
@@ -82,8 +80,7 @@ def rom_table(summary: Mapping[str, Any],
         red = m.reduced(value)
         flag = {True: "REDUCED", False: "within norm", None: "-"}[red]
         # m.endpoint is the raw column's endpoint (the sign only turns it into the measure)
-        if red and angles is not None and m.column in angles \
-                and extreme_at_gap(angles[m.column], m.endpoint):
+        if red and extreme_at_gap(rom.get(m.column, {}), m.endpoint):
             red, flag = False, GAP_FLAG
         if value is None:
             flag = "not measured"

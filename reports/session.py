@@ -26,7 +26,7 @@ def session_story(data: SessionReportData) -> list[Flowable]:
     """The report's flowables, section by section."""
     story: list[Flowable] = []
     story += sections.header(data.visit, TITLE, limbscope_version())
-    story += sections.rom_table(data.summary, data.angles)
+    story += sections.rom_table(data.summary)
     story += sections.dof_table(data.summary)
     story += sections.bone_table(data.summary)
     story += sections.quality(data)

@@ -142,6 +142,16 @@ def test_summary_equals_numpy_on_the_written_data(tmp_path):
         assert s["rom"][col]["max"] == pytest.approx(np.nanmax(v), abs=1e-9)
         assert s["rom"][col]["range"] == pytest.approx(np.nanmax(v) - np.nanmin(v), abs=1e-9)
         assert s["rom"][col]["n"] == int(np.isfinite(v).sum())
+        ok = np.isfinite(v)
+        if ok.all():
+            assert "gap_margin_max" not in s["rom"][col]
+            continue
+        border = np.zeros_like(ok)  # measured values next to a gap, from the written column
+        border[:-1] |= ~ok[1:]
+        border[1:] |= ~ok[:-1]
+        near = v[border & ok]
+        assert s["rom"][col]["gap_margin_max"] == pytest.approx(np.nanmax(v) - near.max(), abs=1e-4)
+        assert s["rom"][col]["gap_margin_min"] == pytest.approx(near.min() - np.nanmin(v), abs=1e-4)
     assert s["rom"]["elbow_flexion_deg"]["min"] == pytest.approx(20.0, abs=0.2)
     assert s["rom"]["elbow_flexion_deg"]["max"] == pytest.approx(140.0, abs=0.2)
     for bone in ("humerus", "radius", "ulna"):

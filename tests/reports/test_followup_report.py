@@ -7,6 +7,7 @@ import datetime as dt
 import pytest
 from limbscope.app.cli import main
 from limbscope.core.registry import Registry
+from limbscope.reports.clinical import change, measure
 from pypdf import PdfReader
 
 # Visits are registered out of date order on purpose.
@@ -129,3 +130,21 @@ def test_ten_visit_followup_lays_out(tmp_path, synthetic_results):
     path.write_bytes(pdf)
     text = pdf_text(path)
     assert "V10 2026-10-03 135.0 +45.0 IMPROVED +5.0" in text
+
+
+@pytest.mark.parametrize(
+    ("key", "new", "old", "new_gap", "old_gap", "flag"),
+    [
+        ("elbow_flexion", 100.0, 130.0, False, False, "WORSE"),
+        ("elbow_flexion", 100.0, 130.0, True, False, "GAP"),  # the new maximum may be larger
+        ("elbow_flexion", 100.0, 130.0, False, True, "WORSE"),  # the old one only larger still
+        ("elbow_flexion", 130.0, 100.0, False, True, "GAP"),  # the old maximum may be larger
+        ("elbow_flexion", 130.0, 100.0, True, False, "IMPROVED"),
+        ("elbow_extension", 5.0, 20.0, False, True, "GAP"),  # lower is better: old min may be lower
+        ("elbow_extension", 20.0, 5.0, True, False, "GAP"),
+        ("elbow_flexion", 125.0, 130.0, True, True, ""),  # within the MDC: never flagged
+    ],
+)
+def test_change_flags_respect_gaps(key, new, old, new_gap, old_gap, flag):
+    ch = change(measure(key), new, old, 10.0, new_at_gap=new_gap, old_at_gap=old_gap)
+    assert ch.flag == flag and ch.delta == pytest.approx(new - old)

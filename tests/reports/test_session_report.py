@@ -242,20 +242,17 @@ def test_snapshot_frames(tmp_path, synthetic_results):
 
 
 @pytest.mark.parametrize(
-    ("series", "endpoint", "expected"),
+    ("margins", "endpoint", "expected"),
     [
-        ([10, 50, 90, None, None, 40], "max", True),  # lost right after the peak
-        ([10, 50, 90, None, None, 40], "min", False),  # 40 next to the gap is 30 above the min
-        ([10, 50, 90, 60, None, 40], "max", False),  # 60 and 40 border the gap: far below 90
-        ([None, 15, 50, 90], "min", True),  # a leading gap next to a value near the min
-        ([None, 15, 50, 90], "range", True),
-        ([5, 50, 90, 60, 40, None], "range", False),  # trailing gap beside 40: mid-range
-        ([10, 50, 90, 60, 40], "max", False),  # no gap at all
-        ([None, None], "max", False),  # nothing measured
-        ([10, 50, 90, 82, None, 40], "max", True),  # 82 is within the 10 deg tolerance of 90
-        ([10, 50, 90, 79, None, 40], "max", False),  # 79 is not
+        ({"gap_margin_max": 0.0, "gap_margin_min": 30.0}, "max", True),  # lost at the peak
+        ({"gap_margin_max": 0.0, "gap_margin_min": 30.0}, "min", False),
+        ({"gap_margin_max": 8.0, "gap_margin_min": 30.0}, "max", True),  # within 10 deg
+        ({"gap_margin_max": 10.5, "gap_margin_min": 30.0}, "max", False),
+        ({"gap_margin_max": 40.0, "gap_margin_min": 5.0}, "range", True),
+        ({"gap_margin_max": 40.0, "gap_margin_min": 35.0}, "range", False),
+        ({}, "max", False),  # no gap in the series (or a summary without margins)
     ],
 )
-def test_extreme_at_gap(series, endpoint, expected):
-    y = [float("nan") if v is None else v for v in series]
-    assert extreme_at_gap(y, endpoint) is expected
+def test_extreme_at_gap(margins, endpoint, expected):
+    entry = {"min": 10.0, "max": 90.0, "range": 80.0, "n": 50, **margins}
+    assert extreme_at_gap(entry, endpoint) is expected
