@@ -113,16 +113,16 @@ def session(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(autouse=True)
-def no_leaked_plotters():
-    import pyvista as pv
+def no_leaked_scenes():
+    from limbscope.viz.scene import ReviewScene
 
     def count() -> int:
         gc.collect()
-        return sum(1 for o in gc.get_objects() if isinstance(o, pv.BasePlotter) and not o._closed)
+        return ReviewScene.open_scenes()
 
     before = count()
     yield
-    assert count() == before, "a test left an open pyvista plotter behind"
+    assert count() == before, "a test left an open ReviewScene behind"
 
 
 # ---------------------------------------------------------------------------- model
@@ -242,7 +242,7 @@ def _gui_available() -> str | None:
     try:
         import PySide6  # noqa: F401
         import pytestqt  # noqa: F401
-        import pyvistaqt  # noqa: F401
+        import vtkmodules.qt  # noqa: F401
     except ImportError as exc:
         return f"GUI extra missing ({exc.name}): pip install 'limbscope[gui]'"
     if not os.environ.get("DISPLAY") and shutil.which("Xvfb") is None:
@@ -285,6 +285,39 @@ def test_workstation_window_under_xvfb(qtbot, session, tmp_path, monkeypatch):
         qtbot.waitUntil(
             lambda: win.views_shown > views or win.frames.cached(GAP_FRAME), timeout=10000
         )
+        # the 3D view rotates on a left-button drag (VTK's trackball camera), and VTK's
+        # one-letter keys (q: exit, w: wireframe) do nothing
+        from PySide6 import QtGui
+
+        cam = win.scene.renderer.GetActiveCamera()
+        before = np.array(cam.GetPosition())
+        view = win.view3d
+        c = QtCore.QPointF(view.width() / 2, view.height() / 2)
+
+        def mouse(kind, pos, buttons):
+            ev = QtGui.QMouseEvent(
+                kind,
+                pos,
+                view.mapToGlobal(pos),
+                QtCore.Qt.MouseButton.LeftButton,
+                buttons,
+                QtCore.Qt.KeyboardModifier.NoModifier,
+            )
+            QtWidgets.QApplication.sendEvent(view, ev)
+
+        left = QtCore.Qt.MouseButton.LeftButton
+        mouse(QtCore.QEvent.Type.MouseButtonPress, c, left)
+        for dx in range(10, 110, 10):
+            mouse(QtCore.QEvent.Type.MouseMove, c + QtCore.QPointF(dx, 0), left)
+        mouse(
+            QtCore.QEvent.Type.MouseButtonRelease,
+            c + QtCore.QPointF(100, 0),
+            QtCore.Qt.MouseButton.NoButton,
+        )
+        assert np.linalg.norm(np.array(cam.GetPosition()) - before) > 1e-3
+        for key in (QtCore.Qt.Key.Key_W, QtCore.Qt.Key.Key_Q):  # (E is the engine-2D shortcut)
+            qtbot.keyClick(view, key)
+        assert win.isVisible() and win.scene.bones["humerus"].GetProperty().GetRepresentation() == 2
         win.play_button.click()
         qtbot.waitUntil(lambda: model.row != GAP_FRAME, timeout=5000)
         win.play_button.click()
@@ -424,6 +457,24 @@ def test_workstation_partial_repaints_leave_no_trails(qtbot, session):
         oy, ox = (cam.height() - img.shape[0]) // 2, (cam.width() - img.shape[1]) // 2
         view = _screen_pixels(app, cam)[oy : oy + img.shape[0], ox : ox + img.shape[1]]
         assert np.abs(view.astype(int) - img).max() <= 8
+        # the views are drawn on a worker thread while the 3D view renders: the same pixels as
+        # drawing the current frame's overlays here
+        from limbscope.app.workstation import _fit
+        from limbscope.viz.overlays import OverlayStyle, draw_overlays
+
+        g = win.scene.data.frame(model.row)
+        gt = model.truth.frame(model.truth.row_of(g.frame))
+        direct = draw_overlays(
+            _fit(win.frames.image("cam0", model.frame), (cam.width(), cam.height())),
+            model.rig["cam0"],
+            g,
+            truth=gt,
+            style=OverlayStyle(thickness=2),
+        )
+        np.testing.assert_array_equal(cam._img, direct)
+        # the readout shows this frame's values
+        v = g.angles["elbow_flexion_deg"]
+        assert f"{v:.1f}\N{DEGREE SIGN}" in win.readout.text()
         # a click on a plot jumps to the time under it (image pixels = widget pixels here)
         from PySide6 import QtCore
 
@@ -437,3 +488,20 @@ def test_workstation_partial_repaints_leave_no_trails(qtbot, session):
         assert win.jump_box.value() == model.frame == 3
     finally:
         win.close()
+
+
+def test_workstation_imports_neither_pyvista_nor_matplotlib():
+    """Launch time: ``pyvista.plotting`` imports matplotlib.pyplot (~2 s); the window needs none."""
+    code = (
+        "import sys, limbscope.app.workstation\n"
+        "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('pyvista', 'pyvistaqt', "
+        "'matplotlib'))\n"
+        "print(' '.join(bad))"
+    )
+    res = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=False
+    )
+    if res.returncode != 0 and "GUI extra" in res.stderr:
+        pytest.skip("GUI extra missing")
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip() == "", f"imported: {res.stdout.strip()}"
