@@ -146,6 +146,9 @@ def _count_cached(path: str, size: int, mtime_ns: int) -> int:
     cap = _open_capture(Path(path))
     n = 0
     try:
+        # raw packets (no decoding) where the backend offers it: 0.005 s instead of
+        # 0.5 s CPU for a 260-frame 640x480 MJPG AVI, the same count (MJPG AVI, H.264 MP4)
+        cap.set(cv2.CAP_PROP_FORMAT, -1)
         while cap.grab():
             n += 1
     finally:
@@ -164,7 +167,10 @@ def count_video_frames(path: str | os.PathLike) -> int:
     Returns
     -------
     int
-        Number of frames the decoder delivers (not the container's estimate).
+        Number of frames in the stream, read packet by packet without decoding
+        where the backend allows it (not the container's estimate).  A frame
+        whose data cannot be decoded is reported when it is read
+        (:class:`VideoError` naming the frame).
     """
     p = Path(path).resolve()
     st = _stat(p)
