@@ -6,8 +6,7 @@ decoding is not part of the 2D stage), then runs a fresh
 prints, for the fastest repeat, the mean milliseconds per image of each stage
 and the images per second of the whole stage:
 
-* foreground -- :meth:`BackgroundModel.foreground_and_shadow` and
-  :func:`segment.rescue_shadowed_skin` (shadow-labelled skin given back)
+* foreground -- :meth:`BackgroundModel.foreground`
 * person box -- the rest of ``segment_view`` (bounding box of the opened foreground)
 * skin       -- :func:`segment.skin_mask`
 * clean-up   -- :func:`segment.clean_mask`
@@ -86,8 +85,7 @@ def _wrap(owner: object, name: str, key: str, acc: dict[str, float]) -> None:
 def _instrument(acc: dict[str, float]) -> None:
     from limbscope.core import joints2d, segment
 
-    _wrap(segment.BackgroundModel, "foreground_and_shadow", "foreground", acc)
-    _wrap(segment, "rescue_shadowed_skin", "foreground", acc)
+    _wrap(segment.BackgroundModel, "foreground", "foreground", acc)
     _wrap(segment, "skin_mask", "skin", acc)
     _wrap(segment, "clean_mask", "clean-up", acc)
     _wrap(segment, "remove_head", "head", acc)
