@@ -274,21 +274,15 @@ def _contour_d(fr: _Frame) -> NDArray:
 
 
 def _orient(
-    fr: _Frame,
-    state: ViewState,
-    predicted: dict | None,
-    head_px: NDArray | None = None,
-    contact_px: NDArray | None = None,
+    fr: _Frame, state: ViewState, predicted: dict | None, head_px: NDArray | None = None
 ) -> None:
     """Reorder the medial line so that index 0 is the shoulder end.
 
     Cues, first decisive one wins: the 3D prediction; an end on the image
     border is the hand's (a framed subject's shoulder is in view, the hand
-    can leave it); the end clearly nearer (ratio 0.7) where the arm touches
-    the clothed torso (``contact_px``, :func:`.segment.torso_contact`: the
-    upper arm joins the body, the hand is free); the end clearly nearer the
-    median of the last 15 shoulders of this view (the previous frame alone
-    locks in a single wrong frame); the thicker
+    can leave it); the end clearly nearer (ratio 0.7) the median of the last
+    15 shoulders of this view (the previous frame alone locks in a single
+    wrong frame); the thicker
     end (upper arm wider than forearm, 5-30 % in from each end); when the
     thickness differs by under 5 %, the end nearer the head.  (Nearer-the-head
     first was measured worse on the phantom: a forearm across the chest puts
@@ -307,11 +301,6 @@ def _orient(
         b0, b1 = _on_border(p0, fr.size), _on_border(p1, fr.size)
         if b0 != b1:
             flip = b0
-    if flip is None and contact_px is not None:
-        q = np.asarray(contact_px, float)
-        d0, d1 = np.hypot(*(p0 - q)), np.hypot(*(p1 - q))
-        if min(d0, d1) < 0.7 * max(d0, d1):
-            flip = bool(d1 < d0)
     if flip is None and state.shoulders:
         # the shoulder barely moves: anchor on the median of recent shoulders, when decisive
         q = np.median(np.array(state.shoulders), axis=0)
@@ -786,7 +775,6 @@ def _locate(
     state: ViewState | None,
     predicted: dict[str, Iterable[float]] | None,
     head_px: NDArray | None,
-    contact_px: NDArray | None = None,
 ) -> tuple[_Result, MedialLine, NDArray, _Frame | None]:
     """:func:`locate_joints`, also returning the frame analysis (None when empty)."""
     p = params or EngineParams()
@@ -798,9 +786,7 @@ def _locate(
         for j in JOINTS:
             res.reason[j] = fr
         return res, EMPTY_MEDIAL, contour_of(mask) if mask.any() else np.zeros((0, 2)), None
-    if p.method == "thesis":
-        head_px = contact_px = None
-    _orient(fr, st, pred, head_px, contact_px)
+    _orient(fr, st, pred, None if p.method == "thesis" else head_px)
     _end_joints(fr, res)
     if p.method != "thesis":
         _provisional_wrist(fr, res)
@@ -913,9 +899,7 @@ class ViewTracker:
         )
         self.last_segmentation = seg
         head = None if seg.head is None else seg.head[0]
-        return self.observe(
-            frame, seg.arm, predicted, isolation=seg.rule, head_px=head, contact_px=seg.contact
-        )
+        return self.observe(frame, seg.arm, predicted, isolation=seg.rule, head_px=head)
 
     def observe(
         self,
@@ -924,12 +908,9 @@ class ViewTracker:
         predicted: dict[str, Iterable[float]] | None = None,
         isolation: str = "",
         head_px: NDArray | None = None,
-        contact_px: NDArray | None = None,
     ) -> ViewObservation:
         """Locate the joints in a given arm silhouette and update this view's state."""
-        res, med, contour, fr = _locate(
-            mask, self.params, self.state, predicted, head_px, contact_px
-        )
+        res, med, contour, fr = _locate(mask, self.params, self.state, predicted, head_px)
         area = cv2.countNonZero(mask) if mask.dtype == np.uint8 else int(np.count_nonzero(mask))
         if med.length > 0:
             _update_state(self.state, res, contour, self.params, mask, med, fr)
