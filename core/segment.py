@@ -103,6 +103,7 @@ class BackgroundModel:
         self._thresh_u8: NDArray | None = None
         self._planes: tuple[NDArray, NDArray, NDArray, NDArray] | None = None
         self._shape: tuple[int, ...] | None = None
+        self._rg: NDArray | None = None
 
     @property
     def ready(self) -> bool:
@@ -124,6 +125,7 @@ class BackgroundModel:
         if any(f.shape != shape for f in frames):
             raise ValueError("background frames: frames differ in size")
         self._shape = shape
+        self._rg = None
         self._mean_u8 = None
         p = self.params
         if self.kind == "mog2":
@@ -186,6 +188,13 @@ class BackgroundModel:
         if self._mean_u8 is None:
             self._mean_u8 = self._mog.getBackgroundImage()
         return self._mean_u8
+
+    def background_rg(self) -> NDArray:
+        """Normalised chromaticity (r, g) * 255 of :meth:`background_image`, ``(H, W, 2)`` float32."""
+        if self._rg is None:
+            bg = self.background_image()
+            self._rg = _rg(bg).reshape(bg.shape[0], bg.shape[1], 2)
+        return self._rg
 
     def _gaussian_foreground(self, image: NDArray) -> tuple[NDArray, NDArray]:
         """Per-channel test |I - mu| > k sigma (k = sqrt(bg_var_threshold)), then the shadow test.
@@ -529,34 +538,25 @@ def rescue_shadowed_skin(
     out = np.zeros_like(shadow)
     if p.skin_filter != "adaptive" or skin_model.mean is None:
         return out
-    nz = cv2.findNonZero(shadow)  # C speed: the shadow is a few thousand pixels of a frame
-    if nz is None:
+    ys, xs = np.nonzero(shadow)
+    if ys.size == 0:
         return out
-    nz = nz.reshape(-1, 2)
-    xs, ys = nz[:, 0], nz[:, 1]
     H, W = shadow.shape
     # the pixel's 2 x 2 cell (clamped at the last row / column of an odd-sized image)
     y0 = np.minimum(ys & ~1, H - 2) if H >= 2 else ys
     x0 = np.minimum(xs & ~1, W - 2) if W >= 2 else xs
-    dy = (np.minimum(y0 + 1, H - 1) - y0) * W
-    dx = np.minimum(x0 + 1, W - 1) - x0
-    flat = image.reshape(-1, 3)
-    i = y0 * W + x0
-    acc = flat.take(i, axis=0).astype(np.uint16)
-    acc += flat.take(i + dx, axis=0)
-    i += dy
-    acc += flat.take(i, axis=0)
-    acc += flat.take(i + dx, axis=0)
-    acc += 2
-    acc >>= 2
-    cell = acc.astype(np.uint8)
+    y1, x1 = np.minimum(y0 + 1, H - 1), np.minimum(x0 + 1, W - 1)
+    acc = image[y0, x0].astype(np.uint16)
+    acc += image[y1, x0]
+    acc += image[y0, x1]
+    acc += image[y1, x1]
+    cell = ((acc + 2) >> 2).astype(np.uint8)
     ok = skin_model.classify(cell, update=False)
     if not ok.any():
         return out
-    ys, xs = ys[ok], xs[ok]
-    d = _rg(cell[ok]) - _rg(background.background_image().reshape(-1, 3).take(ys * W + xs, axis=0))
+    d = _rg(cell[ok]) - background.background_rg()[ys[ok], xs[ok]]
     far = np.einsum("ij,ij->i", d, d) >= np.float32(p.shadow_skin_min_shift) ** 2
-    out[ys[far], xs[far]] = 255
+    out[ys[ok][far], xs[ok][far]] = 255
     return out
 
 
