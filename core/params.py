@@ -216,10 +216,6 @@ class EngineParams:
     #: Only with ``skin_filter="adaptive"`` (the prior alone accepts warm shadows);
     #: 400 (more than any (r, g) distance) turns it off.
     shadow_skin_min_shift: float = 6.0
-    #: ``segment.torso_contact``: width of the ring around the arm silhouette searched
-    #: for non-skin foreground (the clothed torso the shoulder is attached to), in limb
-    #: radii (the radius estimated as silhouette area / perimeter).
-    contact_ring_radii: float = 1.0
 
     def __post_init__(self) -> None:
         _choice(self, "method", METHODS)

@@ -55,7 +55,6 @@ __all__ = [
     "up_direction",
     "lab_direction",
     "remove_head",
-    "torso_contact",
     "segment_view",
 ]
 
@@ -904,7 +903,6 @@ class Segmentation:
     arm : (H, W) uint8         the studied arm's component
     rule : str                 which :func:`isolate_arm` rule chose it
     head : ((2,) centre, radius) or None   the head found by :func:`remove_head`
-    contact : (2,) or None     where the arm touches the clothed body (:func:`torso_contact`)
     """
 
     foreground: NDArray
@@ -912,7 +910,6 @@ class Segmentation:
     arm: NDArray
     rule: str
     head: tuple[NDArray, float] | None = None
-    contact: NDArray | None = None
 
 
 def segment_view(
@@ -964,56 +961,7 @@ def segment_view(
     if head is not None:
         rule += " (head removed)"
         head = (head[0] + np.array([x0, y0], float), head[1])
-    contact = torso_contact(arm[box], fg_c, skin_c, p)
-    if contact is not None:
-        contact = contact + np.array([x0, y0], float)
-    return Segmentation(foreground=fg, skin=skin, arm=arm, rule=rule, head=head, contact=contact)
-
-
-def torso_contact(
-    arm: NDArray, foreground: NDArray, skin: NDArray, params: EngineParams | None = None
-) -> NDArray | None:
-    """Where the arm silhouette touches the clothed body: a cue to its shoulder end.
-
-    The studied arm leaves the body at the shoulder, where it borders the
-    (non-skin) clothed torso; the hand is mostly surrounded by background.
-    Returns the centroid of the non-skin foreground pixels (``foreground``
-    and not ``skin``) in a ring ``contact_ring_radii`` limb radii wide around
-    the arm (the limb radius estimated as area / perimeter of the silhouette),
-    or None when there are fewer such pixels than one limb radius.  A hand in
-    front of the clothes or the hair touches them too: callers should use the
-    point only when one end of the arm is clearly nearer to it.
-
-    Parameters
-    ----------
-    arm, foreground, skin : (H, W) uint8 0/255 of one size
-
-    Returns
-    -------
-    (2,) float (x, y) or None
-    """
-    p = params or EngineParams()
-    x, y, w, h = cv2.boundingRect(arm)
-    if w == 0 or h == 0:
-        return None
-    cs, _ = cv2.findContours(
-        arm[y : y + h, x : x + w], cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE
-    )
-    perim = sum(cv2.arcLength(c, True) for c in cs)
-    if perim <= 0:
-        return None
-    r = cv2.countNonZero(arm[y : y + h, x : x + w]) / perim
-    k = max(1, int(round(p.contact_ring_radii * r)))
-    H, W = arm.shape
-    x0, y0, x1, y1 = max(0, x - k), max(0, y - k), min(W, x + w + k), min(H, y + h + k)
-    box = (slice(y0, y1), slice(x0, x1))
-    a = arm[box]
-    ring = cv2.subtract(cv2.dilate(a, _ellipse(2 * k + 1)), a)
-    touch = cv2.bitwise_and(ring, cv2.subtract(foreground[box], skin[box]))
-    ys, xs = np.nonzero(touch)
-    if xs.size < max(1.0, r):
-        return None
-    return np.array([xs.mean() + x0, ys.mean() + y0], float)
+    return Segmentation(foreground=fg, skin=skin, arm=arm, rule=rule, head=head)
 
 
 def _opened_box(fg: NDArray) -> tuple[int, int, int, int]:

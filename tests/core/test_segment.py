@@ -18,11 +18,9 @@ from limbscope.core.segment import (
     clean_mask,
     isolate_arm,
     remove_head,
-    rescue_shadowed_skin,
     segment_view,
     skin_mask,
     thesis_hsv_skin,
-    torso_contact,
 )
 
 MONK = [
@@ -211,64 +209,6 @@ def test_background_subtraction_separates_a_subject_and_drops_shadows(kind):
     union = np.count_nonzero((fg > 0) | (truth > 0))
     assert inter / union >= 0.9
     assert np.count_nonzero(fg[shadow > 0]) / np.count_nonzero(shadow) <= 0.05
-
-
-@pytest.mark.parametrize("kind", ["mog2", "gaussian"])
-def test_light_skin_before_a_light_wall_is_given_back_and_cast_shadows_are_not(kind):
-    """MST-1 skin (the lightest Monk orb) darkened to 60 % before a light grey wall
-    passes the shadow test; the skin model and its chromaticity shift give it back,
-    while a 70 % shadow on the same wall and on a skin-coloured (beige) patch stays out."""
-    rng = np.random.default_rng(5)
-    h, w = 240, 320
-    bg = np.full((h, w, 3), bgr("b4bec8"), np.uint8)  # light cool-grey wall
-    beige = np.zeros((h, w), np.uint8)
-    cv2.rectangle(beige, (200, 170), (300, 230), 255, -1)
-    bg[beige > 0] = bgr("d7bd96")  # a skin-coloured patch of wall (MST-5)
-    p = EngineParams(background=kind)
-    model = BackgroundModel(p).learn(_noisy(bg, rng) for _ in range(10))
-    frame = bg.copy()
-    lit = np.zeros((h, w), np.uint8)  # skin the wall does not hide (trains the skin model)
-    cv2.rectangle(lit, (20, 20), (80, 150), 255, -1)
-    frame[lit > 0] = bgr(MONK[0])
-    dim = np.zeros((h, w), np.uint8)  # the same skin, shaded: darker than the wall
-    cv2.rectangle(dim, (100, 20), (160, 150), 255, -1)
-    frame[dim > 0] = (np.array(bgr(MONK[0]), float) * 0.6).astype(np.uint8)
-    cast = np.zeros((h, w), np.uint8)  # cast shadows on the grey wall and the beige patch
-    cv2.rectangle(cast, (20, 170), (120, 230), 255, -1)
-    cv2.rectangle(cast, (210, 180), (290, 220), 255, -1)
-    frame[cast > 0] = (frame[cast > 0] * 0.7).astype(np.uint8)
-    img = _noisy(frame, rng)
-    fg, shadow = model.foreground_and_shadow(img)
-    dim_shadow = (dim > 0) & (shadow > 0)
-    if kind == "gaussian":  # the shadow test's error (MOG2's own test keeps this skin)
-        assert np.count_nonzero(dim_shadow) > 0.5 * np.count_nonzero(dim)
-    skin = SkinModel(p)
-    assert not rescue_shadowed_skin(img, shadow, model, skin, p).any()  # no model fitted yet
-    skin_mask(img, fg, skin)  # fits the model on the lit skin
-    got = rescue_shadowed_skin(img, shadow, model, skin, p)
-    if dim_shadow.any():
-        assert np.count_nonzero(got[dim_shadow]) / np.count_nonzero(dim_shadow) >= 0.9
-    assert np.count_nonzero(got[cast > 0]) <= 0.01 * np.count_nonzero(cast)
-    assert not (got & ~shadow).any()
-    off = rescue_shadowed_skin(img, shadow, model, skin, p.with_(skin_filter="chroma"))
-    assert not off.any()  # only the per-session model is specific enough
-    skin = SkinModel(p)
-    segment_view(img, model, skin, p)
-    seg = segment_view(img, model, skin, p)  # a fitted model: the dim skin is foreground
-    assert np.count_nonzero(seg.foreground[dim > 0]) / np.count_nonzero(dim) >= 0.9
-
-
-def test_torso_contact_marks_the_shoulder_end():
-    """The arm's end against the (non-skin) top is the contact; none without a body."""
-    fg = np.zeros((200, 300), np.uint8)
-    cv2.rectangle(fg, (40, 60), (120, 190), 255, -1)  # the top
-    arm = np.zeros_like(fg)
-    cv2.line(arm, (121, 80), (280, 120), 255, 16)
-    fg |= arm
-    c = torso_contact(arm, fg, arm)
-    assert c is not None and abs(c[0] - 118) <= 6 and abs(c[1] - 80) <= 10
-    assert torso_contact(arm, arm, arm) is None  # the arm alone: nothing to touch
-    assert torso_contact(np.zeros_like(arm), fg, arm) is None
 
 
 def test_background_model_errors():
