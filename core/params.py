@@ -207,15 +207,6 @@ class EngineParams:
     elbow_length_ratio: float = 0.56
     wrist_min_depth_frac: float = 0.12
     wrist_min_offset_frac: float = 0.25
-    # segmentation
-    #: Skin under the shadow test (``segment.rescue_shadowed_skin``): a pixel the
-    #: background model calls shadow is kept as foreground when the adaptive skin
-    #: model accepts it and its normalised chromaticity (r, g) * 255 lies at least
-    #: this far from the background's there -- a cast shadow keeps the colour of
-    #: the surface it falls on, light skin in front of a light wall does not.
-    #: Only with ``skin_filter="adaptive"`` (the prior alone accepts warm shadows);
-    #: 400 (more than any (r, g) distance) turns it off.
-    shadow_skin_min_shift: float = 6.0
 
     def __post_init__(self) -> None:
         _choice(self, "method", METHODS)

@@ -48,7 +48,6 @@ __all__ = [
     "thesis_hsv_skin",
     "chroma_skin_prior",
     "skin_mask",
-    "rescue_shadowed_skin",
     "clean_mask",
     "isolate_arm",
     "side_direction",
@@ -102,7 +101,6 @@ class BackgroundModel:
         self._thresh_u8: NDArray | None = None
         self._planes: tuple[NDArray, NDArray, NDArray, NDArray] | None = None
         self._shape: tuple[int, ...] | None = None
-        self._rg: NDArray | None = None
 
     @property
     def ready(self) -> bool:
@@ -124,8 +122,6 @@ class BackgroundModel:
         if any(f.shape != shape for f in frames):
             raise ValueError("background frames: frames differ in size")
         self._shape = shape
-        self._rg = None
-        self._mean_u8 = None
         p = self.params
         if self.kind == "mog2":
             mog = cv2.createBackgroundSubtractorMOG2(
@@ -156,17 +152,6 @@ class BackgroundModel:
         (H, W) uint8
             255 where foreground, 0 for background and shadow.
         """
-        return self.foreground_and_shadow(image)[0]
-
-    def foreground_and_shadow(self, image: NDArray) -> tuple[NDArray, NDArray]:
-        """Foreground mask of one frame and the pixels the shadow test took out of it.
-
-        Returns
-        -------
-        foreground, shadow : (H, W) uint8
-            255 where foreground (shadows removed), resp. where a pixel differs
-            from the background but was labelled shadow.
-        """
         _check_image(image)
         if self._shape is None:
             raise RuntimeError("BackgroundModel.foreground called before learn()")
@@ -176,26 +161,10 @@ class BackgroundModel:
             )
         if self._mog is not None:
             raw = self._mog.apply(image, learningRate=0)
-            fg = cv2.compare(raw, 255, cv2.CMP_EQ)
-            return fg, cv2.compare(raw, 127, cv2.CMP_EQ)  # 127 = shadow
+            return np.where(raw == 255, 255, 0).astype(np.uint8)  # 127 = shadow
         return self._gaussian_foreground(image)
 
-    def background_image(self) -> NDArray:
-        """The learned background, BGR uint8 ``(H, W, 3)`` (the per-pixel mean, or MOG2's)."""
-        if self._shape is None:
-            raise RuntimeError("BackgroundModel.background_image called before learn()")
-        if self._mean_u8 is None:
-            self._mean_u8 = self._mog.getBackgroundImage()
-        return self._mean_u8
-
-    def background_rg(self) -> NDArray:
-        """Normalised chromaticity (r, g) * 255 of :meth:`background_image`, ``(H, W, 2)`` float32."""
-        if self._rg is None:
-            bg = self.background_image()
-            self._rg = _rg(bg).reshape(bg.shape[0], bg.shape[1], 2)
-        return self._rg
-
-    def _gaussian_foreground(self, image: NDArray) -> tuple[NDArray, NDArray]:
+    def _gaussian_foreground(self, image: NDArray) -> NDArray:
         """Per-channel test |I - mu| > k sigma (k = sqrt(bg_var_threshold)), then the shadow test.
 
         The test runs in uint8 OpenCV arithmetic over the whole image; the
@@ -209,25 +178,21 @@ class BackgroundModel:
         fg3 = cv2.compare(diff, self._thresh_u8, cv2.CMP_GT)
         # any channel over its threshold: the grey level of a 0/255 image is > 0 exactly then
         fg = cv2.compare(cv2.cvtColor(fg3, cv2.COLOR_BGR2GRAY), 0, cv2.CMP_GT)
-        sh = np.zeros_like(fg)
         n = cv2.countNonZero(fg)
         if n == 0:
-            return fg, sh
+            return fg
         x, y, w, h = cv2.boundingRect(fg)
         if w * h <= 3 * n:
             box = (slice(y, y + h), slice(x, x + w))
             px = cv2.split(image[box].astype(np.float32))
             shadow = self._shadow(*px, *(q[box] for q in self._planes))
-            shadow &= fg[box] > 0
-            fg[box][shadow] = 0
-            sh[box][shadow] = 255
-            return fg, sh
+            fg[box][shadow & (fg[box] > 0)] = 0
+            return fg
         idx = np.flatnonzero(fg.ravel())
         px = [c.ravel()[idx].astype(np.float32) for c in cv2.split(image)]
         shadow = self._shadow(*px, *(q.ravel()[idx] for q in self._planes))
         fg.reshape(-1)[idx[shadow]] = 0
-        sh.reshape(-1)[idx[shadow]] = 255
-        return fg, sh
+        return fg
 
     def _shadow(self, b, g, r, mb, mg, mr, den) -> NDArray:
         """Shadow test per pixel (float32 arrays of one shape; ``den = |mu|^2 + 1e-6``).
@@ -373,15 +338,12 @@ class SkinModel:
         self.mean: NDArray | None = None  # (2,)
         self.cov: NDArray | None = None  # (2, 2)
 
-    def classify(self, pixels: NDArray, update: bool = True) -> NDArray:
+    def classify(self, pixels: NDArray) -> NDArray:
         """Skin test of a list of foreground pixels.
 
         Parameters
         ----------
         pixels : (N, 3) uint8 BGR
-        update : bool
-            Adaptive model: refit (and blend) the Gaussian on these pixels
-            first; False tests them against the current model only.
 
         Returns
         -------
@@ -397,12 +359,12 @@ class SkinModel:
         prior = chroma_skin_prior(pixels, self.params)
         if kind == "chroma":
             return prior
-        return self._adaptive(pixels, prior, update)
+        return self._adaptive(pixels, prior)
 
-    def _adaptive(self, pixels: NDArray, prior: NDArray, update: bool = True) -> NDArray:
+    def _adaptive(self, pixels: NDArray, prior: NDArray) -> NDArray:
         p = self.params
         rg = _rg(pixels)
-        if update and int(prior.sum()) >= p.skin_min_samples:
+        if int(prior.sum()) >= p.skin_min_samples:
             sample = rg[prior]
             step = max(1, len(sample) // 4000)  # a regular subsample is enough for 5 numbers
             mean, cov = _robust_gaussian(sample[::step], p.skin_adapt_iterations)
@@ -497,66 +459,6 @@ def skin_mask(
         out[: up.shape[0], : up.shape[1]] = up
         return out if fg is None else cv2.bitwise_and(out, fg)
     return _classify_image(cv2.GaussianBlur(image, (5, 5), 1.0), fg, skin_model)
-
-
-def rescue_shadowed_skin(
-    image: NDArray,
-    shadow: NDArray,
-    background: BackgroundModel,
-    skin_model: SkinModel,
-    params: EngineParams | None = None,
-) -> NDArray:
-    """The shadow-labelled pixels that are skin: skin in front of a lighter background.
-
-    The shadow test (brightness ratio in ``[shadow_tau, 1)``, small colour
-    distortion relative to the background's brightness) also takes light,
-    low-chroma skin in front of a light grey wall for its shadow: the skin is
-    darker than the wall and its colour distortion, scaled by the wall's
-    brightness, is small.  A cast shadow keeps the chromaticity of the surface
-    it falls on; skin in front of a non-skin surface does not.  A shadow pixel
-    is therefore given back to the foreground when (a) the per-session skin
-    model accepts it (without learning from it) and (b) its normalised
-    chromaticity (r, g) * 255 lies at least ``shadow_skin_min_shift`` from the
-    background's at that pixel.  Colours are those of the pixel's 2 x 2 cell
-    mean (what the half-resolution skin test sees; sensor noise in (r, g) is a
-    few units on single pixels).
-
-    Only with the adaptive skin model, once it has been fitted: the chroma
-    prior alone accepts shadows on warm surfaces (wood, beige walls).
-
-    Parameters
-    ----------
-    image : (H, W, 3) uint8 BGR
-    shadow : (H, W) uint8 0/255, from :meth:`BackgroundModel.foreground_and_shadow`
-
-    Returns
-    -------
-    (H, W) uint8 0/255 of the rescued pixels (a subset of ``shadow``).
-    """
-    p = params or skin_model.params
-    out = np.zeros_like(shadow)
-    if p.skin_filter != "adaptive" or skin_model.mean is None:
-        return out
-    ys, xs = np.nonzero(shadow)
-    if ys.size == 0:
-        return out
-    H, W = shadow.shape
-    # the pixel's 2 x 2 cell (clamped at the last row / column of an odd-sized image)
-    y0 = np.minimum(ys & ~1, H - 2) if H >= 2 else ys
-    x0 = np.minimum(xs & ~1, W - 2) if W >= 2 else xs
-    y1, x1 = np.minimum(y0 + 1, H - 1), np.minimum(x0 + 1, W - 1)
-    acc = image[y0, x0].astype(np.uint16)
-    acc += image[y1, x0]
-    acc += image[y0, x1]
-    acc += image[y1, x1]
-    cell = ((acc + 2) >> 2).astype(np.uint8)
-    ok = skin_model.classify(cell, update=False)
-    if not ok.any():
-        return out
-    d = _rg(cell[ok]) - background.background_rg()[ys[ok], xs[ok]]
-    far = np.einsum("ij,ij->i", d, d) >= np.float32(p.shadow_skin_min_shift) ** 2
-    out[ys[ok][far], xs[ok][far]] = 255
-    return out
 
 
 def _classify_image(smooth: NDArray, foreground: NDArray | None, skin_model: SkinModel) -> NDArray:
@@ -928,8 +830,7 @@ def segment_view(
     Thesis 4.6.1-4.6.2: silhouette = foreground AND skin.
     """
     p = params or EngineParams()
-    fg, shadow = background.foreground_and_shadow(image)
-    fg = cv2.bitwise_or(fg, rescue_shadowed_skin(image, shadow, background, skin_model, p))
+    fg = background.foreground(image)
     H, W = fg.shape
     size = (W, H)
     # work inside the person's bounding box (specks opened away first): same result, less work
