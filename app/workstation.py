@@ -37,8 +37,8 @@ except ImportError as exc:  # the optional extra is missing
 from limbscope.app.review_model import ReviewModel, open_review
 from limbscope.viz.frame_source import FrameSource
 from limbscope.viz.overlays import OverlayStyle, blank_view, draw_overlays
-from limbscope.viz.plots import AnglePlots
-from limbscope.viz.review_data import ANGLE_COLUMNS, BONES, JOINTS
+from limbscope.viz.plots import READOUT_LABELS, AnglePlots, readout_values
+from limbscope.viz.review_data import JOINTS
 from limbscope.viz.scene import ReviewScene, SceneStyle
 
 # VTK's own Qt widget (it binds to the PySide6 imported above), not pyvistaqt: pyvistaqt imports
@@ -215,8 +215,6 @@ class _Readout(QtWidgets.QWidget):
 
     def __init__(self, parent: QtWidgets.QWidget | None = None) -> None:
         super().__init__(parent)
-        from limbscope.viz.plots import ANGLE_LABELS
-
         self.setMinimumWidth(180)
         self.setSizePolicy(
             QtWidgets.QSizePolicy.Policy.Ignored, QtWidgets.QSizePolicy.Policy.Ignored
@@ -232,8 +230,7 @@ class _Readout(QtWidgets.QWidget):
         grid.addWidget(self._title, 0, 0, 1, 2)
         grid.addWidget(self._when, 1, 0, 1, 2)
         self._values: dict[str, QtWidgets.QLabel] = {}
-        names = [(c, ANGLE_LABELS[c]) for c in ANGLE_COLUMNS]
-        names += [(b, f"{b} length") for b in BONES]
+        names = READOUT_LABELS
         width = self.fontMetrics().horizontalAdvance("-888.8\N{DEGREE SIGN}") + 6
         for r, (key, text) in enumerate(names, start=2):
             grid.addWidget(QtWidgets.QLabel(text, self), r, 0)
@@ -271,16 +268,9 @@ class _Readout(QtWidgets.QWidget):
         """Show frame geometry ``g``'s angles and lengths ('gap' in red where undefined)."""
         self._set(self._title, title)
         self._set(self._when, f"frame {g.frame}   t = {g.time_s:.2f} s")
-        for col in ANGLE_COLUMNS:
-            v = g.angles[col]
-            ok = bool(np.isfinite(v))
-            self._set(self._values[col], f"{v:.1f}\N{DEGREE SIGN}" if ok else "gap")
-            self._set_colour(self._values[col], not ok)
-        for bone in BONES:
-            v = g.lengths[bone]
-            ok = bool(np.isfinite(v))
-            self._set(self._values[bone], f"{v * 100:.1f} cm" if ok else "gap")
-            self._set_colour(self._values[bone], not ok)
+        for key, _, text in readout_values(g, "\N{DEGREE SIGN}"):
+            self._set(self._values[key], text or "gap")
+            self._set_colour(self._values[key], text is None)
         missing = [j for j in JOINTS if g.ellipses[j] is None]
         self._set(self._missing, f"not estimated: {', '.join(missing)}" if missing else "")
 

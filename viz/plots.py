@@ -23,7 +23,7 @@ from limbscope.viz.review_data import (
 )
 from numpy.typing import NDArray
 
-__all__ = ["AnglePlots", "draw_readout", "ANGLE_LABELS"]
+__all__ = ["AnglePlots", "draw_readout", "readout_values", "ANGLE_LABELS", "READOUT_LABELS"]
 
 ANGLE_LABELS = {
     "shoulder_yaw_deg": "shoulder yaw",
@@ -33,6 +33,10 @@ ANGLE_LABELS = {
     "elbow_flexion_deg": "elbow flexion",
     "wrist_roll_deg": "wrist roll",
 }
+#: (key, label) of the readout's values: the angle columns, then the bone lengths
+READOUT_LABELS = tuple((c, ANGLE_LABELS[c]) for c in ANGLE_COLUMNS) + tuple(
+    (b, f"{b} length") for b in BONES
+)
 CURVE_BGR = (150, 70, 20)
 GAP_BGR = (205, 205, 245)
 CURSOR_BGR = (20, 20, 200)
@@ -212,6 +216,21 @@ class AnglePlots:
         return img
 
 
+def readout_values(g: FrameGeometry, degree: str = " deg") -> list[tuple[str, str, str | None]]:
+    """``(key, label, text)`` per :data:`READOUT_LABELS` entry of frame ``g``; text None = gap.
+
+    Angles in degrees with one decimal and the unit ``degree``, bone lengths in cm.
+    """
+    out = []
+    for key, label in READOUT_LABELS:
+        if key in g.angles:
+            v, text = g.angles[key], f"{g.angles[key]:.1f}{degree}"
+        else:
+            v, text = g.lengths[key], f"{g.lengths[key] * 100:.1f} cm"
+        out.append((key, label, text if math.isfinite(v) else None))
+    return out
+
+
 def draw_readout(g: FrameGeometry, size: tuple[int, int], *, title: str = "") -> NDArray:
     """The current angles and bone lengths as a text panel.
 
@@ -234,14 +253,8 @@ def draw_readout(g: FrameGeometry, size: tuple[int, int], *, title: str = "") ->
     if title:
         lines.append((title, "", dark))
     lines.append((f"frame {g.frame}", f"t = {g.time_s:.2f} s", dark))
-    for col in ANGLE_COLUMNS:
-        v = g.angles[col]
-        ok = math.isfinite(v)
-        lines.append((ANGLE_LABELS[col], f"{v:.1f} deg" if ok else "gap", dark if ok else gap))
-    for bone in BONES:
-        v = g.lengths[bone]
-        ok = math.isfinite(v)
-        lines.append((f"{bone} length", f"{v * 100:.1f} cm" if ok else "gap", dark if ok else gap))
+    for _, label, text in readout_values(g):
+        lines.append((label, text or "gap", dark if text else gap))
     missing = [j for j in JOINTS if g.ellipses[j] is None]
     if missing:
         lines.append((f"not estimated: {', '.join(missing)}", "", (30, 30, 210)))
