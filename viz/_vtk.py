@@ -1,8 +1,10 @@
-"""The one VTK/pyvista import hub of ``limbscope.viz`` (cf. pyvista's ``plotting/_vtk.py``).
+"""The VTK/pyvista import hub of the phantom renderer (cf. pyvista's ``plotting/_vtk.py``).
 
-Modules under ``viz`` import VTK names from here, so the set of VTK classes
-the package depends on is visible in one place.  Importing this module does
-not open a window or choose a backend.
+``viz.phantom_render`` imports VTK and pyvista names from here.  The review
+scene (``viz.scene``) does not: it imports its few classes from
+``vtkmodules`` directly, because ``import vtk`` loads every VTK module and
+pyvista's plotting layer imports matplotlib, seconds of the workstation's
+launch.  Importing this module does not open a window or choose a backend.
 """
 
 from __future__ import annotations
