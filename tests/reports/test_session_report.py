@@ -52,17 +52,19 @@ def expected_measures(rom, series):
     flex, yaw = rom["elbow_flexion_deg"], rom["shoulder_yaw_deg"]
     wrist, pitch, roll = rom["wrist_roll_deg"], rom["shoulder_pitch_deg"], rom["shoulder_roll_deg"]
 
-    def below(v, norm, col, end):
-        if v >= norm - 10:
+    def verdict(reduced, col, end):
+        if not reduced:
             return "within norm"
         return "gap at extreme" if near_gap(series[col], end) else "REDUCED"
+
+    def below(v, norm, col, end):
+        return verdict(v < norm - 10, col, end)
 
     return [
         ("elbow pitch: max elbow_flexion_deg", flex["max"], "0-150 passive, 0-135 active",
          "hall2005", below(flex["max"], 135, "elbow_flexion_deg", "max")),
         ("elbow pitch: min elbow_flexion_deg", flex["min"], "0 (full extension)", "hall2005",
-         "within norm" if flex["min"] <= 10 else
-         "gap at extreme" if near_gap(series["elbow_flexion_deg"], "min") else "REDUCED"),
+         verdict(flex["min"] > 10, "elbow_flexion_deg", "min")),
         ("wrist roll: max wrist_roll_deg", wrist["max"], "80", "hall2005",
          below(wrist["max"], 80, "wrist_roll_deg", "max")),
         ("wrist roll: -min wrist_roll_deg", -wrist["min"], "80", "hall2005",
