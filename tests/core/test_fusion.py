@@ -179,3 +179,67 @@ def test_segment_length_check(rig, scale, flagged):
     S = np.array([0.2, 0.0, 1.4])
     E = S + scale * 0.28 * np.array([0.0, 0.0, -1.0])
     assert fusion._implausible({"shoulder": S, "elbow": E, "wrist": None}) == flagged
+
+
+def _limb_obs(name: str, blanked=None) -> ViewObservation:
+    """A horizontal 200 x 40 px limb, medial line y = 240 from x = 200 to 400."""
+    none = dict.fromkeys(("shoulder", "elbow", "wrist"))
+    medial = np.column_stack([np.linspace(200, 400, 201), np.full(201, 240.0)])
+    corners = np.array([[200, 220], [400, 220], [400, 260], [200, 260]], float)
+    contour = np.vstack([np.linspace(corners[i], corners[(i + 1) % 4], 50, endpoint=False)
+                         for i in range(4)])
+    pts = dict(none, elbow=np.array([[300.0, 220.0], [300.0, 260.0]]))  # half-width 20 px
+    return ViewObservation(name, 0, pts, dict.fromkeys(none, 0.5), dict.fromkeys(none, ""),
+                           medial, contour, 0, blanked=blanked)
+
+
+def test_a_view_contradicts_only_where_it_can_see(rig):
+    """Off the limb contradicts; inside the blanked head band or outside the image abstains."""
+    fusion = FrameFusion(rig, "right")
+    cam = rig["a"]
+    limit = 2 * 20 + fusion.outlier_px  # SILHOUETTE_MARGIN half-widths + outlier threshold
+
+    def at(px):  # a 3D point 1.5 m along the ray of view "a" through image point px
+        origin, d = cam.rays(np.array([px], float))
+        return origin + 1.5 * d[0]
+
+    on, off = at((300.0, 245.0)), at((300.0, 240.0 + limit + 15.0))
+    assert cam.project(off[None])[0] == pytest.approx([300.0, 240.0 + limit + 15.0], abs=1e-6)
+    obs = {"a": _limb_obs("a")}
+    assert fusion._contradictions(obs, on) == 0
+    assert fusion._contradictions(obs, off) == 1
+    centres = {"shoulder": off, "elbow": on, "wrist": None}
+    assert fusion._off_silhouette(obs, centres) == {"shoulder"}
+    # the same point inside the band the segmentation removed: the view cannot see there
+    band = np.array([[280, 280], [340, 280], [340, 330], [280, 330]], float)
+    assert fusion._contradictions({"a": _limb_obs("a", blanked=band)}, off) == 0
+    assert fusion._contradictions({"a": _limb_obs("a", blanked=band[::-1])}, off) == 0
+    # left of the image
+    assert fusion._contradictions(obs, at((-40.0, 240.0))) == 0
+
+
+def test_a_joint_goes_onto_its_limb_axis_unless_the_views_disagree(rig):
+    from limbscope.core.axes import Axis3D
+
+    fusion = FrameFusion(rig, "right")
+    cam = rig["a"]
+    origin, rays = cam.rays(np.array([[300.0, 245.0], [300.0, 340.0]]))
+    on, off = origin + 1.5 * rays[0], origin + 1.5 * rays[1]  # on / off the limb of view "a"
+    deeper = origin + 1.7 * rays[0]  # on the limb in view "a", 20 cm farther along its ray
+    obs = {"a": _limb_obs("a")}
+    e = JointEllipse(centre=on, normal=np.array([1.0, 0.0, 0.0]),
+                     major=np.array([0.0, 1.0, 0.0]), a=0.04, b=0.03)
+
+    def axis_through(p):  # an axis whose nearest point to the centre is p
+        r = (p - on) / np.linalg.norm(p - on)
+        d = np.cross(r, [1.0, 0.0, 0.0] if abs(r[0]) < 0.9 else [0.0, 1.0, 0.0])
+        return Axis3D(point=p, direction=d / np.linalg.norm(d), views=("a",))
+
+    near = on + np.array([0.0, 0.0, 0.02])  # within the section's semi-major axis: moved
+    assert fusion._onto_axis(obs, axis_through(near), e) == pytest.approx(near, abs=1e-9)
+    # the axis misses the section and view "a" contradicts the moved centre: kept
+    assert fusion._onto_axis(obs, axis_through(off), e) == pytest.approx(on, abs=1e-12)
+    # no view can tell them apart: the axis wins, unless ties keep the measurement
+    assert fusion._onto_axis(obs, axis_through(deeper), e) == pytest.approx(deeper, abs=1e-9)
+    kept = fusion._onto_axis(obs, axis_through(deeper), e, tie_keeps=True)
+    assert kept == pytest.approx(on, abs=1e-12)
