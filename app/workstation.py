@@ -41,10 +41,13 @@ from limbscope.viz.plots import READOUT_LABELS, AnglePlots, readout_values
 from limbscope.viz.review_data import JOINTS
 from limbscope.viz.scene import ReviewScene, SceneStyle
 
-# VTK's own Qt widget (it binds to the PySide6 imported above), not pyvistaqt: pyvistaqt imports
-# pyvista.plotting and with it matplotlib, about 2 s of launch; the scene is plain VTK (viz.scene)
-from vtkmodules.qt.QVTKRenderWindowInteractor import QVTKRenderWindowInteractor
+# plain VTK (viz.scene), not pyvistaqt: pyvistaqt imports pyvista.plotting and with it
+# matplotlib, about 2 s of launch
+from vtkmodules.util.numpy_support import vtk_to_numpy
+from vtkmodules.vtkCommonCore import vtkUnsignedCharArray
 from vtkmodules.vtkInteractionStyle import vtkInteractorStyleTrackballCamera
+from vtkmodules.vtkRenderingCore import vtkRenderWindow
+from vtkmodules.vtkRenderingUI import vtkGenericRenderWindowInteractor
 
 __all__ = ["Workstation", "run_workstation"]
 
@@ -203,6 +206,208 @@ class _ImageView(QtWidgets.QWidget):
         self.clicked.emit((pos.x() - t.x()) * w / t.width(), (pos.y() - t.y()) * h / t.height())
 
 
+class _SceneView(QtWidgets.QWidget):
+    """The interactive 3D view: VTK renders off screen and the widget paints the image.
+
+    VTK's own Qt widget renders into a native GL window, and in software GL
+    (Mesa llvmpipe, what a machine without a GPU driver has) every frame then
+    pays for full-window copies (VTK's framebuffer to the window's, its depth
+    with a shader pass, the buffer swap to the X server): about as much again
+    as drawing the scene.  Off screen, a frame is drawn into VTK's framebuffer
+    and read back once; Qt paints it like any image.
+
+    ``render(preview=True)`` (frame changes while stepping or playing) draws
+    the scene at ``PREVIEW_SCALE`` of the size (fonts scaled alike) and
+    shows it enlarged; when no other frame follows within ``IDLE_MS`` the
+    view is rendered again at full size, so what stays on screen is the full
+    image.  Mouse buttons and the wheel drive a VTK interactor (trackball
+    camera by default, ``interactor.SetInteractorStyle``); keys are left to
+    the window.
+    """
+
+    PREVIEW_SCALE = 0.5
+    IDLE_MS = 120
+
+    def __init__(self, parent: QtWidgets.QWidget | None = None) -> None:
+        super().__init__(parent)
+        self.setAttribute(QtCore.Qt.WidgetAttribute.WA_OpaquePaintEvent)
+        self.setFocusPolicy(QtCore.Qt.FocusPolicy.WheelFocus)
+        self.setSizePolicy(
+            QtWidgets.QSizePolicy.Policy.Expanding, QtWidgets.QSizePolicy.Policy.Expanding
+        )
+        self.setMinimumSize(120, 90)
+        rw = vtkRenderWindow()
+        rw.SetOffScreenRendering(1)
+        rw.SetMultiSamples(0)  # no anti-aliasing: MSAA multiplies a software-GL render
+        # the image is read from VTK's render framebuffer: no copy to a display buffer
+        rw.SetSwapBuffers(0)
+        self.render_window = rw
+        self.interactor = vtkGenericRenderWindowInteractor()
+        self.interactor.SetRenderWindow(rw)
+        self.interactor.SetInteractorStyle(vtkInteractorStyleTrackballCamera())
+        self.interactor.Enable()  # (Initialize would also render an empty window)
+        self._pixels = vtkUnsignedCharArray()
+        self._buf: NDArray | None = None  # BGRA, what ``_qimg`` shows
+        self._qimg: QtGui.QImage | None = None
+        self._region: tuple[int, int] | None = None  # (w, h) of a preview being rendered
+        self._dpi = rw.GetDPI()
+        self.renders = 0  # full-size renders shown
+        self.previews = 0  # preview renders shown
+        self.preview_shown = False  # the image shown is a preview (a full render is due)
+        self._idle = QtCore.QTimer(self)
+        self._idle.setSingleShot(True)
+        self._idle.setInterval(self.IDLE_MS)
+        self._idle.timeout.connect(self.render)
+        rw.AddObserver("EndEvent", self._on_rendered)
+        self._button = QtCore.Qt.MouseButton.NoButton
+        self._wheel = 0
+        self._dirty = False  # resized since the last render
+
+    # ---------------------------------------------------------------- render
+    def _pixel_ratio(self) -> float:
+        return float(self.devicePixelRatioF())
+
+    def render(self, *, preview: bool = False) -> None:
+        """Render the scene now (a reduced-size preview with ``preview``) and repaint."""
+        rw = self.render_window
+        self._dirty = False
+        w, h = rw.GetSize()
+        s = self.PREVIEW_SCALE
+        if not preview or s >= 1 or w < 64 or h < 64:
+            self._idle.stop()
+            rw.Render()
+            return
+        pw, ph = max(1, round(w * s)), max(1, round(h * s))
+        rens = rw.GetRenderers()
+        rens = [rens.GetItemAsObject(i) for i in range(rens.GetNumberOfItems())]
+        viewports = [r.GetViewport() for r in rens]
+        # the renderers draw into the lower-left (pw x ph) corner of the framebuffer, at
+        # fonts scaled alike; the rest of the framebuffer is neither cleared nor read
+        for r, (x0, y0, x1, y1) in zip(rens, viewports, strict=True):
+            r.SetViewport(x0 * pw / w, y0 * ph / h, x1 * pw / w, y1 * ph / h)
+        rw.SetDPI(max(1, round(self._dpi * s)))
+        self._region = (pw, ph)
+        try:
+            rw.Render()
+        finally:
+            self._region = None
+            for r, vp in zip(rens, viewports, strict=True):
+                r.SetViewport(*vp)
+            rw.SetDPI(self._dpi)
+        self._idle.start()  # the full image once the frames stop changing
+
+    def _on_rendered(self, *_: object) -> None:
+        """After every VTK render (ours or the interactor's): read the image and repaint."""
+        rw = self.render_window
+        w, h = rw.GetSize()
+        pw, ph = self._region or (w, h)
+        if w < 1 or h < 1:
+            return
+        rw.GetRGBACharPixelData(0, 0, pw - 1, ph - 1, 0, self._pixels)
+        rgba = vtk_to_numpy(self._pixels).reshape(ph, pw, 4)
+        if self._region is not None:
+            rgba = cv2.resize(rgba, (w, h), interpolation=cv2.INTER_LINEAR)
+            self.previews += 1
+        else:
+            self.renders += 1
+        self.preview_shown = self._region is not None
+        # bottom-up RGBA -> top-down B, G, R, 255 (Format_RGB32: Qt paints it unconverted)
+        self._buf = cv2.cvtColor(cv2.flip(rgba, 0), cv2.COLOR_RGBA2BGRA)
+        self._qimg = QtGui.QImage(self._buf.data, w, h, 4 * w, QtGui.QImage.Format.Format_RGB32)
+        self._qimg.setDevicePixelRatio(self._pixel_ratio())
+        self.update()
+
+    def image(self) -> NDArray | None:
+        """The image shown, RGB (tests)."""
+        return None if self._buf is None else self._buf[..., 2::-1].copy()
+
+    def paintEvent(self, ev: QtGui.QPaintEvent) -> None:  # noqa: N802 (Qt API)
+        p = QtGui.QPainter(self)
+        if self._qimg is None:
+            p.fillRect(self.rect(), _ImageView.BACKGROUND)
+            return
+        p.drawImage(QtCore.QPointF(0, 0), self._qimg)
+        size = self._qimg.deviceIndependentSize()
+        if size.width() < self.width() or size.height() < self.height():  # resized, not yet drawn
+            outside = QtGui.QRegion(self.rect()).subtracted(
+                QtGui.QRegion(0, 0, int(size.width()), int(size.height()))
+            )
+            for r in outside:
+                p.fillRect(r, _ImageView.BACKGROUND)
+
+    def resizeEvent(self, ev: QtGui.QResizeEvent) -> None:  # noqa: N802 (Qt API)
+        r = self._pixel_ratio()
+        w, h = max(1, round(r * self.width())), max(1, round(r * self.height()))
+        self._dpi = max(1, round(72 * r))
+        self.render_window.SetDPI(self._dpi)
+        self.interactor.UpdateSize(w, h)  # the render window's size too
+        self.interactor.ConfigureEvent()
+        # render once the events in the queue are done (a frame change there renders anyway)
+        self._dirty = True
+        QtCore.QTimer.singleShot(0, self._render_if_resized)
+
+    def _render_if_resized(self) -> None:
+        if self._dirty and self.render_window.GetRenderers().GetNumberOfItems():
+            self.render()
+
+    # ----------------------------------------------------------------- mouse
+    def _event_info(self, ev: QtGui.QMouseEvent | QtGui.QWheelEvent, repeat: int = 0) -> None:
+        mods = ev.modifiers()
+        ctrl = bool(mods & QtCore.Qt.KeyboardModifier.ControlModifier)
+        shift = bool(mods & QtCore.Qt.KeyboardModifier.ShiftModifier)
+        pos, r = ev.position(), self._pixel_ratio()
+        x = round(pos.x() * r)
+        y = round((self.height() - pos.y() - 1) * r)  # VTK counts rows from the bottom
+        self.interactor.SetEventInformation(x, y, int(ctrl), int(shift), "\0", repeat, None)
+
+    _PRESS = {
+        QtCore.Qt.MouseButton.LeftButton: ("LeftButtonPressEvent", "LeftButtonReleaseEvent"),
+        QtCore.Qt.MouseButton.RightButton: ("RightButtonPressEvent", "RightButtonReleaseEvent"),
+        QtCore.Qt.MouseButton.MiddleButton: (
+            "MiddleButtonPressEvent",
+            "MiddleButtonReleaseEvent",
+        ),
+    }
+
+    def mousePressEvent(self, ev: QtGui.QMouseEvent) -> None:  # noqa: N802 (Qt API)
+        names = self._PRESS.get(ev.button())
+        if names is None:
+            return
+        self.setFocus(QtCore.Qt.FocusReason.MouseFocusReason)
+        self._event_info(ev, int(ev.type() == QtCore.QEvent.Type.MouseButtonDblClick))
+        self._button = ev.button()
+        getattr(self.interactor, names[0])()
+
+    def mouseReleaseEvent(self, ev: QtGui.QMouseEvent) -> None:  # noqa: N802 (Qt API)
+        names = self._PRESS.get(self._button)
+        if names is None:
+            return
+        self._event_info(ev)
+        self._button = QtCore.Qt.MouseButton.NoButton
+        getattr(self.interactor, names[1])()
+
+    def mouseMoveEvent(self, ev: QtGui.QMouseEvent) -> None:  # noqa: N802 (Qt API)
+        self._event_info(ev)
+        self.interactor.MouseMoveEvent()
+
+    def wheelEvent(self, ev: QtGui.QWheelEvent) -> None:  # noqa: N802 (Qt API)
+        self._wheel += ev.angleDelta().y()
+        self._event_info(ev)
+        while abs(self._wheel) >= 120:  # one VTK wheel step per notch
+            if self._wheel > 0:
+                self.interactor.MouseWheelForwardEvent()
+                self._wheel -= 120
+            else:
+                self.interactor.MouseWheelBackwardEvent()
+                self._wheel += 120
+
+    def close_view(self) -> None:
+        """Release the render window (the window is closing)."""
+        self._idle.stop()
+        self.render_window.RemoveAllObservers()
+        self.render_window.Finalize()
+
+
 class _Readout(QtWidgets.QWidget):
     """The current frame's angles and bone lengths, one plain-text label per value.
 
@@ -316,6 +521,7 @@ class Workstation(QtWidgets.QMainWindow):
         self._frames_opened.connect(self._on_frames_opened)
         self._decode_failed.connect(self._on_decode_failed)
         self.last_update_s = 0.0
+        self._first_row = True  # the next frame shown is its session's first (drawn in full)
         self._prefetch = prefetch
         self._thread: threading.Thread | None = None
         self._prefetched = threading.Event()
@@ -338,21 +544,13 @@ class Workstation(QtWidgets.QMainWindow):
     # ------------------------------------------------------------------ layout
     def _build_ui(self) -> None:
         self.setWindowTitle("limbscope review")
-        # VTK's QWidget-based interactor is its own native window: a QOpenGLWidget in the main
-        # window's widget tree makes Qt compose the WHOLE window with OpenGL on every repaint of
-        # any widget (a full-window software-GL pass per frame change); native, the camera views
-        # and plots repaint as plain raster regions and only the 3D view goes through GL.
-        self.view3d = QVTKRenderWindowInteractor(self)
-        self.render_window = self.view3d.GetRenderWindow()
-        # No anti-aliasing (MSAA or FXAA doubles a software-GL render) and no periodic
-        # re-render: the scene renders when the frame or the view changes.
-        self.render_window.SetMultiSamples(0)
-        style = vtkInteractorStyleTrackballCamera()
-        # VTK's one-letter keys (e quits, w wireframe, s surface ...) are not this window's:
-        # an observer on the style's CharEvent replaces its default key handling
-        style.AddObserver("CharEvent", lambda *_: None)
-        self.view3d.SetInteractorStyle(style)
-        self.view3d.Initialize()
+        # The 3D view renders off screen into an image Qt paints (_SceneView): no GL window
+        # in the widget tree (a QOpenGLWidget makes Qt compose the WHOLE window with OpenGL
+        # on every repaint), no per-frame window copies in software GL, and a reduced-size
+        # preview while frames change.  The scene renders when the frame or the view changes.
+        # VTK's one-letter keys (e quits, w wireframe ...) never reach it: keys are the window's.
+        self.view3d = _SceneView(self)
+        self.render_window = self.view3d.render_window
         self.view3d.installEventFilter(self)
         self.camera_grid = QtWidgets.QWidget(self)
         self.camera_layout = QtWidgets.QGridLayout(self.camera_grid)
@@ -424,7 +622,7 @@ class Workstation(QtWidgets.QMainWindow):
         act.triggered.connect(self.close)
         view_menu = self.menuBar().addMenu("&View")
         act = view_menu.addAction("Show the whole &rig")
-        act.triggered.connect(lambda: (self.scene.view_whole_rig(), self.scene.render()))
+        act.triggered.connect(lambda: (self.scene.view_whole_rig(), self.view3d.render()))
         self.ghosts_action = view_menu.addAction("&Ghosts of frames -5, +5")
         self.truth_action = view_menu.addAction("Phantom ground &truth")
         for a, key in ((self.ghosts_action, "ghosts"), (self.truth_action, "truth")):
@@ -435,7 +633,7 @@ class Workstation(QtWidgets.QMainWindow):
         act.setShortcut(QtGui.QKeySequence("E"))
         act.triggered.connect(self.show_engine_2d)
         act = view_menu.addAction("&Reset 3D view")
-        act.triggered.connect(lambda: (self.scene.reset_view(), self.scene.render()))
+        act.triggered.connect(lambda: (self.scene.reset_view(), self.view3d.render()))
 
         help_menu = self.menuBar().addMenu("&Help")
         help_menu.addAction("&Keys and mouse").triggered.connect(self._show_keys)
@@ -481,6 +679,7 @@ class Workstation(QtWidgets.QMainWindow):
             self.camera_layout.addWidget(lab, i // cols, i % cols)
             self.camera_labels[name] = lab
         self._plots, self._plots_row = None, None
+        self._first_row = True
         self.slider.blockSignals(True)
         self.slider.setRange(0, model.n_rows - 1)
         self.slider.blockSignals(False)
@@ -544,7 +743,10 @@ class Workstation(QtWidgets.QMainWindow):
         m = self.model
         g = self.scene.set_frame(row)
         views = self._start_views(row, g)  # drawn while the 3D view renders
-        self.scene.render()
+        # a preview while frames change (the full-size image follows when they stop); a
+        # session's first frame is drawn in full
+        self.view3d.render(preview=not self._first_row)
+        self._first_row = False
         for w, v in ((self.slider, row), (self.jump_box, g.frame)):
             w.blockSignals(True)
             w.setValue(v)
@@ -708,7 +910,7 @@ class Workstation(QtWidgets.QMainWindow):
 
     def _set_layer(self, key: str, on: bool) -> None:
         self.scene.set_layers(**{key: on})
-        self.scene.render()
+        self.view3d.render()
 
     def show_engine_2d(self) -> None:
         """Re-run the engine's 2D stage on the current frame and overlay it (until it changes)."""
@@ -815,7 +1017,7 @@ class Workstation(QtWidgets.QMainWindow):
         """Save the window as shown (3D view included) to a PNG."""
         from limbscope.viz.screenshot import write_png
 
-        self.scene.render()
+        self.view3d.render()  # full size, whatever was shown
         img = self.grab().toImage().convertToFormat(QtGui.QImage.Format.Format_RGB888)
         w, h = img.width(), img.height()
         arr = np.frombuffer(img.constBits(), np.uint8).reshape(h, img.bytesPerLine())[:, : 3 * w]
@@ -847,7 +1049,7 @@ class Workstation(QtWidgets.QMainWindow):
             self.model.disconnect(self._on_row)
         if self.scene is not None:
             self.scene.close()
-        self.view3d.Finalize()
+        self.view3d.close_view()
         super().closeEvent(ev)
 
 

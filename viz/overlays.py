@@ -12,6 +12,7 @@ Colours match the 3D scene (``review_data`` colours); images are BGR uint8.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -83,9 +84,12 @@ def _polyline(
 ) -> None:
     """Draw ``pts`` (N, 2), broken where a point is NaN (behind the camera or missing)."""
     pts = np.asarray(pts, dtype=np.float64).reshape(-1, 2)
-    ok = np.all(np.isfinite(pts), axis=1)
-    if closed and ok.all() and len(pts) > 2:
-        cv2.polylines(img, [_fixed(pts)], True, colour, thickness, cv2.LINE_AA, _SHIFT)
+    # fixed point must fit in int32 (a point far outside the image, e.g. just in front of the
+    # camera, is treated like a missing one); one test covers NaN and inf as well
+    ok = (np.abs(pts) < 1e6).all(axis=1)
+    if ok.all() and len(pts) >= 2:  # the usual case: one OpenCV call
+        cv2.polylines(img, [_fixed(pts)], closed and len(pts) > 2, colour, thickness,
+                      cv2.LINE_AA, _SHIFT)
         return
     runs, start = [], None
     for i, good in enumerate(np.append(ok, False)):
@@ -107,18 +111,28 @@ def _marker(
     thickness: int,
     kind: int = cv2.MARKER_CROSS,
 ) -> None:
-    if np.all(np.isfinite(p)) and np.all(np.abs(p) < 1e6):
-        cv2.drawMarker(
-            img, (int(round(p[0])), int(round(p[1]))), colour, kind, size, thickness, cv2.LINE_AA
-        )
+    x, y = float(p[0]), float(p[1])
+    if abs(x) < 1e6 and abs(y) < 1e6:  # False for NaN too
+        cv2.drawMarker(img, (round(x), round(y)), colour, kind, size, thickness, cv2.LINE_AA)
+
+
+@functools.lru_cache(maxsize=8)
+def _unit_circle(n: int) -> NDArray:
+    """(n, 2) cos, sin of n angles around the circle (shared, read-only)."""
+    t = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    cs = np.column_stack([np.cos(t), np.sin(t)])
+    cs.flags.writeable = False
+    return cs
 
 
 def _ring_world(e: Mapping[str, Any], n: int) -> NDArray:
     u = np.asarray(e["major"], dtype=np.float64)
-    v = np.cross(np.asarray(e["normal"], dtype=np.float64), u)
-    v /= np.linalg.norm(v)
-    t = np.linspace(0.0, 2 * np.pi, n, endpoint=False)[:, None]
-    return e["centre"] + e["a"] * np.cos(t) * u + e["b"] * np.sin(t) * v
+    nrm = np.asarray(e["normal"], dtype=np.float64)
+    v = np.array(  # n x u without np.cross's overhead (this runs per view and frame)
+        [nrm[1] * u[2] - nrm[2] * u[1], nrm[2] * u[0] - nrm[0] * u[2], nrm[0] * u[1] - nrm[1] * u[0]]
+    )
+    v /= math.sqrt(float(v @ v))
+    return e["centre"] + _unit_circle(n) @ np.vstack([e["a"] * u, e["b"] * v])
 
 
 def _draw_observation(img: NDArray, obs: Any, th: int, scale: NDArray) -> None:
@@ -167,10 +181,20 @@ def _project_all(proj: Any, parts: Mapping[str, NDArray]) -> dict[str, NDArray]:
     return out
 
 
-def _draw_geometry(
-    img: NDArray, proj: Any, g: FrameGeometry, th: int, n: int, *, truth: bool = False
-) -> NDArray | None:
-    """Reproject bones, rings and centres of ``g``; returns the wrist centre's pixel."""
+# truth -> (geometry, n, parts) of the last frame drawn (see _world_parts)
+_last_parts: dict[bool, tuple[Any, int, dict[str, NDArray]]] = {}
+
+
+def _world_parts(g: FrameGeometry, n: int, truth: bool) -> dict[str, NDArray]:
+    """The 3D points ``_draw_geometry`` reprojects: bone segments, rings, axes, centres.
+
+    The same frame is drawn into every camera view in turn: the last frame's
+    points are kept (one entry for the estimate and one for the truth, each
+    replaced as a whole, so threads may share them).
+    """
+    last = _last_parts.get(truth)
+    if last is not None and last[0] is g and last[1] == n:
+        return last[2]
     parts: dict[str, NDArray] = {}
     for bone, (p, d, _) in BONES.items():
         if g.bone_ok(bone):
@@ -183,7 +207,15 @@ def _draw_geometry(
                 [e["centre"] - e["a"] * e["major"], e["centre"] + e["a"] * e["major"]]
             )
         parts[f"centre_{j}"] = g.centres[j]
-    px = _project_all(proj, parts)
+    _last_parts[truth] = (g, n, parts)
+    return parts
+
+
+def _draw_geometry(
+    img: NDArray, proj: Any, g: FrameGeometry, th: int, n: int, *, truth: bool = False
+) -> NDArray | None:
+    """Reproject bones, rings and centres of ``g``; returns the wrist centre's pixel."""
+    px = _project_all(proj, _world_parts(g, n, truth))
     bones = [px[f"bone_{b}"] for b in BONES if f"bone_{b}" in px]
     if truth:
         for seg in bones:
