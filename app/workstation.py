@@ -305,14 +305,15 @@ class _SceneView(QtWidgets.QWidget):
             return
         rw.GetRGBACharPixelData(0, 0, pw - 1, ph - 1, 0, self._pixels)
         rgba = vtk_to_numpy(self._pixels).reshape(ph, pw, 4)
+        # bottom-up RGBA -> top-down B, G, R, 255 (Format_RGB32: Qt paints it unconverted)
+        bgra = cv2.flip(cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGRA), 0)
         if self._region is not None:
-            rgba = cv2.resize(rgba, (w, h), interpolation=cv2.INTER_LINEAR)
+            bgra = cv2.resize(bgra, (w, h), interpolation=cv2.INTER_LINEAR)
             self.previews += 1
         else:
             self.renders += 1
         self.preview_shown = self._region is not None
-        # bottom-up RGBA -> top-down B, G, R, 255 (Format_RGB32: Qt paints it unconverted)
-        self._buf = cv2.cvtColor(cv2.flip(rgba, 0), cv2.COLOR_RGBA2BGRA)
+        self._buf = bgra
         self._qimg = QtGui.QImage(self._buf.data, w, h, 4 * w, QtGui.QImage.Format.Format_RGB32)
         self._qimg.setDevicePixelRatio(self._pixel_ratio())
         self.update()

@@ -131,6 +131,18 @@ def _child(session: Path, changes: int) -> None:
     steps = [change((model.row + 1) % n)[0] for _ in range(changes)]
     jumps = [change(int(r))[0] for r in rng.integers(0, n, size=changes)]
     cpu_per_change = (time.process_time() - c0) / (2 * changes)
+    # while frames change the 3D view shows a reduced-size preview; once they stop it is drawn
+    # in full: time from a last change until that full image is shown
+    settle = []
+    view = win.view3d
+    for r in rng.integers(0, n, size=min(10, changes)):
+        t0 = time.perf_counter()
+        change(int(r))
+        full = view.renders
+        while view.renders == full:
+            app.processEvents()
+        app.processEvents()  # paint it
+        settle.append(time.perf_counter() - t0)
     out = {
         "imports": t_imports,
         "open": t_open,
@@ -140,6 +152,9 @@ def _child(session: Path, changes: int) -> None:
         "steps": steps,
         "jumps": jumps,
         "cpu_per_change": cpu_per_change,
+        "settle": settle,
+        "idle_ms": view.IDLE_MS,
+        "preview_scale": view.PREVIEW_SCALE,
         "cpu_first": cpu_first,
         "cpu_main_first": cpu_main_first,
         "cpu_open": cpu_open,
@@ -229,6 +244,11 @@ def main() -> int:
     print(f"  ... its camera images     : {_ms(r['cold_views'])}   (decoded on a worker thread)")
     print(f"frame step (playback)       : {_ms(r['steps'])}   (target <= 50 ms)")
     print(f"random jump                 : {_ms(r['jumps'])}   (target <= 50 ms)")
+    print(
+        f"  ... 3D view while frames change: a {r['preview_scale']:.2g}-size preview; in full "
+        f"after the last change: {_ms(r['settle'])}   (of it {r['idle_ms']} ms waiting for "
+        "more changes)"
+    )
     print(
         f"  ... window and 3D scene built at {r['scene']:.2f} s, videos counted and opened at "
         f"{r['videos']:.2f} s (worker threads, from {r['open']:.2f} s)"

@@ -103,6 +103,20 @@ def _polyline(
         cv2.polylines(img, runs, False, colour, thickness, cv2.LINE_AA, _SHIFT)
 
 
+def _polylines(
+    img: NDArray, lines: Sequence[NDArray], colour: tuple[int, int, int], thickness: int
+) -> None:
+    """Draw open polylines of one colour: one OpenCV call when all their points are usable."""
+    if not lines:
+        return
+    pts = [np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in lines]
+    if min(len(p) for p in pts) >= 2 and (np.abs(np.vstack(pts)) < 1e6).all():
+        cv2.polylines(img, [_fixed(p) for p in pts], False, colour, thickness, cv2.LINE_AA, _SHIFT)
+        return
+    for p in pts:  # some point missing or off the chart: each line broken where it is
+        _polyline(img, p, colour, thickness)
+
+
 def _marker(
     img: NDArray,
     p: NDArray,
@@ -218,15 +232,13 @@ def _draw_geometry(
     px = _project_all(proj, _world_parts(g, n, truth))
     bones = [px[f"bone_{b}"] for b in BONES if f"bone_{b}" in px]
     if truth:
-        for seg in bones:
-            _polyline(img, seg, _bgr(TRUTH_COLOUR), th)
+        _polylines(img, bones, _bgr(TRUTH_COLOUR), th)
         for j in JOINTS:
             _marker(img, px[f"centre_{j}"][0], _bgr(TRUTH_COLOUR), 5 * th, th,
                     cv2.MARKER_TILTED_CROSS)
         return None
-    for seg in bones:
-        _polyline(img, seg, (40, 40, 40), th + 3)  # dark outline: reads on skin and walls
-        _polyline(img, seg, _bgr(BONE_COLOUR), th + 1)
+    _polylines(img, bones, (40, 40, 40), th + 3)  # dark outline: reads on skin and walls
+    _polylines(img, bones, _bgr(BONE_COLOUR), th + 1)
     for j in JOINTS:
         col = _bgr(JOINT_COLOURS[j])
         if f"ring_{j}" in px:

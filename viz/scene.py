@@ -67,6 +67,8 @@ __all__ = [
     "SceneStyle",
     "ReviewScene",
     "PolyLine",
+    "PlacedLine",
+    "ring_matrix",
     "actor_matrix",
     "bone_mesh",
     "ring_points",
@@ -167,6 +169,70 @@ class PolyLine:
         self.polydata.GetPoints().Modified()
 
 
+class PlacedLine:
+    """Fixed line geometry placed in the world by its actor's matrix (rings, axes, truth bones).
+
+    Moving it sets a 4x4 matrix: VTK keeps the uploaded points, where
+    assigning new points to a ``PolyLine`` makes every mapper re-upload them.
+
+    Attributes
+    ----------
+    polydata : vtkPolyData
+        The canonical points (``canonical``), never changed.
+    matrix : vtkMatrix4x4
+        Canonical -> world; the actors drawing this line use it as user matrix.
+    """
+
+    def __init__(
+        self, canonical: NDArray, lines: NDArray, *, placed_with: PlacedLine | None = None
+    ) -> None:
+        self.polydata, self.canonical = _polydata(canonical, lines=lines)
+        self._owner = placed_with._owner if placed_with is not None else self
+        self.matrix = self._owner.matrix if placed_with is not None else vtkMatrix4x4()
+        self._m = np.eye(4)
+
+    def place(self, m: NDArray) -> None:
+        """Put the line (and those placed with it) where the 4x4 transform ``m`` takes it."""
+        self._owner._m = np.array(m, dtype=np.float64)
+        self.matrix.DeepCopy(tuple(self._owner._m.ravel()))
+
+    @property
+    def points(self) -> NDArray:
+        """(N, 3) world points as drawn."""
+        m = self._owner._m
+        return self.canonical @ m[:3, :3].T + m[:3, 3]
+
+
+def _unit_ring(n: int = RING_POINTS) -> PlacedLine:
+    """The unit circle in the canonical xy-plane; ``ring_matrix`` makes it an ellipse."""
+    t = np.linspace(0.0, 2 * np.pi, n, endpoint=False)
+    pts = np.column_stack([np.cos(t), np.sin(t), np.zeros(n)])
+    return PlacedLine(pts, np.concatenate([[n + 1], np.arange(n), [0]]))
+
+
+def _unit_segment(
+    p: Sequence[float], q: Sequence[float], placed_with: PlacedLine | None = None
+) -> PlacedLine:
+    return PlacedLine(
+        np.array([p, q], dtype=np.float64), np.array([2, 0, 1]), placed_with=placed_with
+    )
+
+
+def ring_matrix(centre: NDArray, normal: NDArray, major: NDArray, a: float, b: float) -> NDArray:
+    """4x4 transform taking the canonical unit circle (xy-plane) onto an ellipse.
+
+    ``(cos t, sin t, 0)`` goes to ``centre + a cos t u + b sin t (n x u)``, as
+    ``ring_points``; ``(+-1, 0, 0)`` go to the ends of the major axis.
+    """
+    u = np.asarray(major, dtype=np.float64)
+    n = np.asarray(normal, dtype=np.float64)
+    v = _cross(n, u)
+    v /= math.sqrt(float(v @ v))
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = a * u, b * v, n, centre
+    return m
+
+
 def _closed_polyline(points: NDArray) -> PolyLine:
     n = len(points)
     return PolyLine(points, np.concatenate([[n + 1], np.arange(n), [0]]))
@@ -253,11 +319,19 @@ def bone_mesh(
 
 def _frame_axes(direction: NDArray) -> NDArray:
     """(3, 3) rotation whose third column is the unit ``direction``."""
-    zc = direction / np.linalg.norm(direction)
-    helper = np.array([0.0, 0.0, 1.0]) if abs(zc[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
-    xc = np.cross(helper, zc)
-    xc /= np.linalg.norm(xc)
-    return np.column_stack([xc, np.cross(zc, xc), zc])
+    zc = np.asarray(direction, dtype=np.float64)
+    zc = zc / math.sqrt(float(zc @ zc))
+    helper = (0.0, 0.0, 1.0) if abs(zc[2]) < 0.9 else (1.0, 0.0, 0.0)
+    xc = _cross(helper, zc)
+    xc /= math.sqrt(float(xc @ xc))
+    return np.column_stack([xc, _cross(zc, xc), zc])
+
+
+def _cross(a: Sequence[float], b: Sequence[float]) -> NDArray:
+    """``np.cross`` of two 3-vectors without its overhead (it runs a few times per frame)."""
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
 
 
 def bone_matrix(start: NDArray, end: NDArray) -> NDArray:
@@ -409,15 +483,15 @@ class ReviewScene:
         self.show_ghosts = True
         self.show_truth = True
         self.bones: dict[str, vtkActor] = {}
-        self.rings: dict[str, tuple[vtkActor, PolyLine]] = {}
-        self.axes: dict[str, tuple[vtkActor, PolyLine]] = {}
+        self.rings: dict[str, tuple[vtkActor, PlacedLine]] = {}
+        self.axes: dict[str, tuple[vtkActor, PlacedLine]] = {}
         self.centres: dict[str, vtkActor] = {}
         self.gap_markers: dict[str, tuple[vtkActor, vtkBillboardTextActor3D]] = {}
         self._valid_rows = {
             j: np.flatnonzero(np.all(np.isfinite(c), axis=1)) for j, c in data.centres.items()
         }
         self.ghosts: list[tuple[int, vtkActor, PolyLine]] = []
-        self.truth_bones: dict[str, tuple[vtkActor, PolyLine]] = {}
+        self.truth_bones: dict[str, tuple[vtkActor, PlacedLine]] = {}
         self.camera_actors: list[tuple[vtkActor, PolyLine]] = []
         self._build()
         self.set_frame(0)
@@ -469,10 +543,13 @@ class ReviewScene:
         marker_sphere = _sphere(0.03, 8)
         for j in JOINTS:
             col = JOINT_COLOURS[j]
-            ring = _closed_polyline(np.zeros((RING_POINTS, 3)))
+            # the ring and its major axis move together: one matrix (ring_matrix) for both
+            ring = _unit_ring()
             self.rings[j] = (self._actor(ring.polydata, col, line_width=3), ring)
-            ax = _segment(np.zeros(3), np.zeros(3))
+            ax = _unit_segment((-1.0, 0.0, 0.0), (1.0, 0.0, 0.0), placed_with=ring)
             self.axes[j] = (self._actor(ax.polydata, col, line_width=2), ax)
+            for act in (self.rings[j][0], self.axes[j][0]):
+                act.SetUserMatrix(ring.matrix)
             self.centres[j] = self._actor(sphere, col)
             # gap marker: where the joint was last seen, in red, with a label saying why
             marker = self._actor(marker_sphere, GAP_COLOUR, line_width=1, wireframe=True)
@@ -486,11 +563,10 @@ class ReviewScene:
             self.ghosts.append((int(off), act, line))
         if self.truth is not None:
             for bone in BONES:
-                seg = _segment(np.zeros(3), np.zeros(3))
-                self.truth_bones[bone] = (
-                    self._actor(seg.polydata, TRUTH_COLOUR, line_width=3),
-                    seg,
-                )
+                seg = _unit_segment((0.0, 0.0, 0.0), (0.0, 0.0, 1.0))  # placed by bone_matrix
+                act = self._actor(seg.polydata, TRUTH_COLOUR, line_width=3)
+                act.SetUserMatrix(seg.matrix)
+                self.truth_bones[bone] = (act, seg)
         if self.style.show_floor:
             self._add_floor()
         if self.style.show_cameras and self.rig is not None:
@@ -607,10 +683,7 @@ class ReviewScene:
             ring_act.SetVisibility(e is not None)
             ax_act.SetVisibility(e is not None)
             if e is not None:
-                ring.points = ring_points(e["centre"], e["normal"], e["major"], e["a"], e["b"])
-                ax.points = np.vstack(
-                    [e["centre"] - e["a"] * e["major"], e["centre"] + e["a"] * e["major"]]
-                )
+                ring.place(ring_matrix(e["centre"], e["normal"], e["major"], e["a"], e["b"]))
             c = g.centres[j]
             ok = bool(np.all(np.isfinite(c)))
             self.centres[j].SetVisibility(bool(ok))
@@ -676,7 +749,7 @@ class ReviewScene:
             act.SetVisibility(bool(ok and self.show_truth))
             if ok:
                 p, d, _ = BONES[bone]
-                seg.points = np.vstack([tr.ends[p], tr.ends[d]])
+                seg.place(bone_matrix(tr.ends[p], tr.ends[d]))
 
     def _update_text(self, g: FrameGeometry) -> None:
         self.info_text.SetInput(f"frame {g.frame}   t = {g.time_s:.2f} s")
