@@ -505,3 +505,56 @@ def test_workstation_imports_neither_pyvista_nor_matplotlib():
         pytest.skip("GUI extra missing")
     assert res.returncode == 0, res.stderr
     assert res.stdout.strip() == "", f"imported: {res.stdout.strip()}"
+
+
+@pytest.mark.gui
+@pytest.mark.skipif(GUI_SKIP is not None, reason=GUI_SKIP or "")
+def test_3d_view_previews_while_frames_change_then_shows_full_image(qtbot, session):
+    """Stepping shows a reduced-size 3D render at once; when it stops, the full render replaces it."""
+    from limbscope.app.review_model import open_review
+    from limbscope.app.workstation import Workstation
+    from PySide6 import QtWidgets
+
+    app = QtWidgets.QApplication.instance()
+    model = open_review(session, warm_videos=True)
+    win = Workstation(model, prefetch=False)
+    qtbot.addWidget(win)
+    win.resize(760, 540)  # inside the Xvfb screen (pytest-xvfb: 800 x 600)
+    win.move(0, 0)
+    win.show()
+    qtbot.waitExposed(win)
+    view = win.view3d
+    try:
+        qtbot.waitUntil(lambda: win.frames_shown >= 1, timeout=10000)
+        assert not view.preview_shown  # a session's first frame is drawn in full
+        renders, previews = view.renders, view.previews
+        for row in (1, 2, 3):
+            model.set_row(row)
+        assert view.previews == previews + 3 and view.renders == renders
+        assert view.preview_shown
+        preview = view.image()
+        qtbot.waitUntil(lambda: not view.preview_shown, timeout=5000)
+        assert view.renders == renders + 1
+        full = view.image()
+        h, w = full.shape[:2]
+        assert (w, h) == tuple(win.render_window.GetSize()) and preview.shape == full.shape
+        assert full.std() > 10  # the scene, not a blank background
+        # the full image is the scene rendered at full size, as a plain render gives it
+        win.render_window.Render()
+        np.testing.assert_array_equal(view.image(), full)
+        # the preview is the same view at half the resolution: equal once both are shrunk
+        # to a quarter (edges and text differ by a few grey levels on average, not the framing)
+        small = [cv2.resize(im, (w // 4, h // 4), interpolation=cv2.INTER_AREA).astype(int)
+                 for im in (preview, full)]
+        assert np.abs(small[0] - small[1]).mean() < 2.5  # 1.4 measured
+        # and the drawn parts lie where they are in the full image (centroid within 2 px)
+        bg = np.round(np.array(win.scene.renderer.GetBackground()) * 255)
+        cen = [np.argwhere(np.abs(im - bg).sum(-1) > 60).mean(axis=0) for im in small]
+        assert np.linalg.norm(cen[0] - cen[1]) < 2
+        # and the screen shows it (up to the 16-bit colour depth of pytest-xvfb's screen)
+        qtbot.wait(50)
+        shown = _screen_pixels(app, view)
+        assert shown.shape == full.shape
+        assert np.abs(shown.astype(int) - full).max() <= 8
+    finally:
+        win.close()
