@@ -40,7 +40,8 @@ import numpy as np
 from limbscope.core.anatomy import JOINTS, JointEllipse
 from limbscope.core.axes import Axis3D, closest_point_between, segment_axis, split_medial
 from limbscope.core.camera import Rig, triangulate
-from limbscope.core.joints2d import ViewObservation, ray_contour_hits
+from limbscope.core.hand import palm_axis, with_palm_axis
+from limbscope.core.joints2d import ViewObservation, contour_points_at
 from limbscope.core.reconstruct import (
     JointReconstruction,
     original_ellipse_known_shape,
@@ -102,43 +103,6 @@ BENT_LENGTHS_MIN = 5
 #: The axes' intersection may move the elbow at most this far (metres, about
 #: the elbow's diameter) from its silhouette estimate.
 MAX_ELBOW_SHIFT_M = 0.08
-
-
-def contour_points_at(obs: ViewObservation, x: NDArray, max_offset_px: float) -> NDArray | None:
-    """The limb's two contour points across the medial line at image point ``x``.
-
-    Parameters
-    ----------
-    obs : ViewObservation
-        Needs its ``medial`` polyline and ``contour``.
-    x : (2,) array
-        A predicted joint location in this view (distorted pixels).
-    max_offset_px : float
-        The prediction must lie within this distance of the medial line.
-
-    Returns
-    -------
-    (2, 2) array or None
-        The crossings of the perpendicular to the medial line with the contour.
-    """
-    med, con = obs.medial, obs.contour
-    if med.shape[0] < 5 or con.shape[0] < 8 or not np.all(np.isfinite(x)):
-        return None
-    dist = np.linalg.norm(med - x, axis=1)
-    i = int(np.argmin(dist))
-    if dist[i] > max_offset_px or i in (0, med.shape[0] - 1):
-        return None
-    h = max(2, med.shape[0] // 40)
-    t = med[min(i + h, med.shape[0] - 1)] - med[max(i - h, 0)]
-    norm = np.linalg.norm(t)
-    if norm == 0:
-        return None
-    t /= norm
-    normal = np.array([-t[1], t[0]])
-    hit_pos, hit_neg = ray_contour_hits(con, med[i], normal)
-    if hit_pos is None or hit_neg is None:
-        return None
-    return np.array([hit_pos, hit_neg])
 
 
 def _circle_point(S: NDArray, W: NDArray, lu: float, lf: float, near: NDArray) -> NDArray:
@@ -335,8 +299,21 @@ class FrameFusion:
             ellipses = {j: _plausible(e) for j, e in rec.ellipses.items()}
         else:
             ellipses = self._consistent(frame, observations, points)
+            ellipses = self._palm_roll(observations, ellipses)
         self._update_state(frame, ellipses)
         return ellipses
+
+    def _palm_roll(
+        self, observations: Mapping[str, ViewObservation], ellipses: dict[str, JointEllipse | None]
+    ) -> dict[str, JointEllipse | None]:
+        """The wrist turned to the forearm's roll axis measured across the palm (core.hand)."""
+        elbow, wrist = ellipses.get("elbow"), ellipses.get("wrist")
+        if elbow is None or wrist is None:
+            return ellipses
+        found = palm_axis(self.rig, observations, elbow.centre, wrist)
+        if found is None:
+            return ellipses
+        return {**ellipses, "wrist": with_palm_axis(wrist, found[0])}
 
     def _run(self, points: dict, method: str = "multi", passes: int = 2) -> JointReconstruction:
         # The thesis gates against the last accepted ellipse inside the 3D stage;

@@ -87,6 +87,7 @@ __all__ = [
     "ViewObservation",
     "ViewState",
     "ViewTracker",
+    "contour_points_at",
     "locate_joints",
     "ray_contour_hits",
 ]
@@ -203,6 +204,43 @@ def ray_contour_hits(
         k = int(np.argmin(cand))
         out.append(p + sign * cand[k] * n if np.isfinite(cand[k]) else None)
     return out[0], out[1]
+
+
+def contour_points_at(obs: ViewObservation, x: NDArray, max_offset_px: float) -> NDArray | None:
+    """The limb's two contour points across the medial line at image point ``x``.
+
+    Parameters
+    ----------
+    obs : ViewObservation
+        Needs its ``medial`` polyline and ``contour``.
+    x : (2,) array
+        A predicted joint location in this view (distorted pixels).
+    max_offset_px : float
+        The prediction must lie within this distance of the medial line.
+
+    Returns
+    -------
+    (2, 2) array or None
+        The crossings of the perpendicular to the medial line with the contour.
+    """
+    med, con = obs.medial, obs.contour
+    if med.shape[0] < 5 or con.shape[0] < 8 or not np.all(np.isfinite(x)):
+        return None
+    dist = np.linalg.norm(med - x, axis=1)
+    i = int(np.argmin(dist))
+    if dist[i] > max_offset_px or i in (0, med.shape[0] - 1):
+        return None
+    h = max(2, med.shape[0] // 40)
+    t = med[min(i + h, med.shape[0] - 1)] - med[max(i - h, 0)]
+    norm = np.linalg.norm(t)
+    if norm == 0:
+        return None
+    t /= norm
+    normal = np.array([-t[1], t[0]])
+    hit_pos, hit_neg = ray_contour_hits(con, med[i], normal)
+    if hit_pos is None or hit_neg is None:
+        return None
+    return np.array([hit_pos, hit_neg])
 
 
 # ---------------------------------------------------------------------------

@@ -17,8 +17,8 @@ import json
 
 import numpy as np
 import pytest
-
 from limbscope.app.cli import main
+from limbscope.core.kinematics import angle_error
 from limbscope.core.pipeline import ProcessOptions, process_session
 from limbscope.core.results import KINEMATICS_COLUMNS, read_ground_truth, read_results
 
@@ -75,6 +75,10 @@ def test_default_method_accuracy_on_the_phantom(processed, motion):
         d = np.linalg.norm(est - tru, axis=1)
         assert np.nanmedian(d) <= 0.05, f"{joint} median centre error {np.nanmedian(d):.3f} m"
     roll = res.columns["wrist_roll_deg"]
+    # wrist roll with the palm's breadth axis (core.hand): MAE measured 12.8 deg over 22
+    # frames here (10.2 on the 250-frame benchmark); the wrist section's own axis gave 19.5
+    err = np.abs(angle_error("wrist_roll_deg", roll, truth.columns["wrist_roll_deg"]))
+    assert np.isfinite(err).sum() >= 15 and np.nanmean(err) <= 16.0, np.nanmean(err)
     assert np.all((roll[np.isfinite(roll)] > -90) & (roll[np.isfinite(roll)] <= 90))
 
 
