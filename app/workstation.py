@@ -221,8 +221,9 @@ class _SceneView(QtWidgets.QWidget):
     shows it enlarged; when no other frame follows within ``IDLE_MS`` the
     view is rendered again at full size, so what stays on screen is the full
     image.  Mouse buttons and the wheel drive a VTK interactor (trackball
-    camera by default, ``interactor.SetInteractorStyle``); keys are left to
-    the window.
+    camera by default, ``interactor.SetInteractorStyle``), previewed the same
+    way while a button is held or the wheel turns; keys are left to the
+    window.
     """
 
     PREVIEW_SCALE = 0.5
@@ -246,6 +247,10 @@ class _SceneView(QtWidgets.QWidget):
         self.interactor.SetRenderWindow(rw)
         self.interactor.SetInteractorStyle(vtkInteractorStyleTrackballCamera())
         self.interactor.Enable()  # (Initialize would also render an empty window)
+        # the interactor's renders (camera moved by the mouse) come here: previews while a
+        # button is held or the wheel turns, the full image when the button is released
+        self.interactor.EnableRenderOff()
+        self.interactor.AddObserver("RenderEvent", self._on_interactor_render)
         self._pixels = vtkUnsignedCharArray()
         self._buf: NDArray | None = None  # BGRA, what ``_qimg`` shows
         self._qimg: QtGui.QImage | None = None
@@ -262,6 +267,7 @@ class _SceneView(QtWidgets.QWidget):
         self._button = QtCore.Qt.MouseButton.NoButton
         self._wheel = 0
         self._dirty = False  # resized since the last render
+        self._wheeling = False  # a wheel event is being handled
 
     # ---------------------------------------------------------------- render
     def _pixel_ratio(self) -> float:
@@ -295,6 +301,9 @@ class _SceneView(QtWidgets.QWidget):
                 r.SetViewport(*vp)
             rw.SetDPI(self._dpi)
         self._idle.start()  # the full image once the frames stop changing
+
+    def _on_interactor_render(self, *_: object) -> None:
+        self.render(preview=self._button != QtCore.Qt.MouseButton.NoButton or self._wheeling)
 
     def _on_rendered(self, *_: object) -> None:
         """After every VTK render (ours or the interactor's): read the image and repaint."""
@@ -386,6 +395,8 @@ class _SceneView(QtWidgets.QWidget):
         self._event_info(ev)
         self._button = QtCore.Qt.MouseButton.NoButton
         getattr(self.interactor, names[1])()
+        if self.preview_shown:  # the camera moved: the last image in full
+            self.render()
 
     def mouseMoveEvent(self, ev: QtGui.QMouseEvent) -> None:  # noqa: N802 (Qt API)
         self._event_info(ev)
@@ -394,13 +405,17 @@ class _SceneView(QtWidgets.QWidget):
     def wheelEvent(self, ev: QtGui.QWheelEvent) -> None:  # noqa: N802 (Qt API)
         self._wheel += ev.angleDelta().y()
         self._event_info(ev)
-        while abs(self._wheel) >= 120:  # one VTK wheel step per notch
-            if self._wheel > 0:
-                self.interactor.MouseWheelForwardEvent()
-                self._wheel -= 120
-            else:
-                self.interactor.MouseWheelBackwardEvent()
-                self._wheel += 120
+        self._wheeling = True  # previews; the full image once the wheel rests (idle timer)
+        try:
+            while abs(self._wheel) >= 120:  # one VTK wheel step per notch
+                if self._wheel > 0:
+                    self.interactor.MouseWheelForwardEvent()
+                    self._wheel -= 120
+                else:
+                    self.interactor.MouseWheelBackwardEvent()
+                    self._wheel += 120
+        finally:
+            self._wheeling = False
 
     def close_view(self) -> None:
         """Release the render window (the window is closing)."""

@@ -307,14 +307,19 @@ def test_workstation_window_under_xvfb(qtbot, session, tmp_path, monkeypatch):
 
         left = QtCore.Qt.MouseButton.LeftButton
         mouse(QtCore.QEvent.Type.MouseButtonPress, c, left)
+        previews, renders = view.previews, view.renders
         for dx in range(10, 110, 10):
             mouse(QtCore.QEvent.Type.MouseMove, c + QtCore.QPointF(dx, 0), left)
+        # while the button is held each move shows a reduced-size render ...
+        assert view.previews >= previews + 10 and view.preview_shown
         mouse(
             QtCore.QEvent.Type.MouseButtonRelease,
             c + QtCore.QPointF(100, 0),
             QtCore.Qt.MouseButton.NoButton,
         )
         assert np.linalg.norm(np.array(cam.GetPosition()) - before) > 1e-3
+        # ... and the release the full image
+        assert view.renders > renders and not view.preview_shown
         for key in (QtCore.Qt.Key.Key_W, QtCore.Qt.Key.Key_Q):  # (E is the engine-2D shortcut)
             qtbot.keyClick(view, key)
         assert win.isVisible() and win.scene.bones["humerus"].GetProperty().GetRepresentation() == 2
