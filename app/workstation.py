@@ -18,7 +18,8 @@ import os
 import sys
 import threading
 import time
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import CancelledError, Future, ThreadPoolExecutor
+from concurrent.futures import TimeoutError as FutureTimeout
 from pathlib import Path
 from typing import Any
 
@@ -538,6 +539,7 @@ class Workstation(QtWidgets.QMainWindow):
         self._decode_failed.connect(self._on_decode_failed)
         self.last_update_s = 0.0
         self._first_row = True  # the next frame shown is its session's first (drawn in full)
+        self._width_ready: Future = Future()
         self._prefetch = prefetch
         self._thread: threading.Thread | None = None
         self._prefetched = threading.Event()
@@ -684,7 +686,9 @@ class Workstation(QtWidgets.QMainWindow):
         )
         self.frames = None
         self._prefetched.clear()
-        self._pool.submit(self._open_frames, self._generation, model)
+        self._width_ready.cancel()  # (an old session's opener stops waiting)
+        self._width_ready = Future()  # the camera views' width, once the window is laid out
+        self._pool.submit(self._open_frames, self._generation, model, self._width_ready)
         for lab in self.camera_labels.values():
             lab.deleteLater()
         self.camera_labels = {}
@@ -706,8 +710,14 @@ class Workstation(QtWidgets.QMainWindow):
         self._timer.setInterval(max(10, int(1000 / fps)))
         QtCore.QTimer.singleShot(0, lambda: self._on_row(model.row))
 
-    def _open_frames(self, generation: int, model: ReviewModel) -> None:
-        """Worker thread: open the session's videos (sync plan, readers) for ``set_model``."""
+    def _open_frames(self, generation: int, model: ReviewModel, width_ready: Future) -> None:
+        """Worker thread: open the session's videos (sync plan, readers) for ``set_model``.
+
+        Then, once the window says how wide its camera views are (``_on_row``
+        sets ``width_ready`` before the first 3D render), it decodes the frame
+        shown first, while the GUI thread renders the 3D view: at launch the
+        two no longer wait for each other.
+        """
         try:
             model.warm_videos()  # counts the streams in parallel, unless open_review began it
             model.wait_videos()
@@ -716,6 +726,17 @@ class Workstation(QtWidgets.QMainWindow):
             log.error("opening the camera videos failed: %s", exc)
             self._decode_failed.emit(-1, f"cannot open the camera videos: {exc}")
             return
+        try:
+            width = width_ready.result(timeout=10)
+        except (CancelledError, FutureTimeout):  # closed or another session: views decode later
+            width = False
+        if width is not False and generation == self._generation:
+            frames.set_max_width(width)
+            k = model.frame
+            try:
+                frames.load(k)
+            except Exception as exc:  # _decode tries again and reports it in the window
+                log.error("decoding frame %d failed: %s", k, exc)
         self._frames_opened.emit(generation, frames)
 
     def _on_frames_opened(self, generation: int, frames: FrameSource) -> None:
@@ -757,6 +778,8 @@ class Workstation(QtWidgets.QMainWindow):
     def _on_row(self, row: int) -> None:
         t0 = time.perf_counter()
         m = self.model
+        if not self._width_ready.done():  # laid out by now: the video opener may decode
+            self._width_ready.set_result(self._view_width())
         g = self.scene.set_frame(row)
         views = self._start_views(row, g)  # drawn while the 3D view renders
         # a preview while frames change (the full-size image follows when they stop); a
@@ -1056,6 +1079,7 @@ class Workstation(QtWidgets.QMainWindow):
         self._timer.stop()
         self._relayout.stop()
         self._generation += 1
+        self._width_ready.cancel()
         self._pool.shutdown(wait=True, cancel_futures=True)
         self._draw_pool.shutdown(wait=True)
         self._stop_prefetch()

@@ -250,8 +250,8 @@ def main() -> int:
         "more changes)"
     )
     print(
-        f"  ... window and 3D scene built at {r['scene']:.2f} s, videos counted and opened at "
-        f"{r['videos']:.2f} s (worker threads, from {r['open']:.2f} s)"
+        f"  ... window and 3D scene built at {r['scene']:.2f} s, videos counted and opened and "
+        f"the first frame decoded at {r['videos']:.2f} s (worker threads, from {r['open']:.2f} s)"
     )
     print(
         f"CPU time to first frame     : {r['cpu_first']:.2f} s of this process, "
