@@ -1,9 +1,12 @@
-"""The review workstation window (PySide6 + VTK's Qt widget; the optional ``gui`` extra).
+"""The review workstation window (PySide6 + VTK; the optional ``gui`` extra).
 
 Layout, as in ``viz.screenshot.WindowLayout``: the interactive 3D scene top
 left, the camera views with overlays top right, the six angle plots
 (click to jump) and the readout of angles and bone lengths along the bottom,
 and a timeline bar (play/pause, step, slider, jump-to-frame) under it all.
+The 3D scene renders off screen into an image the window paints
+(``_SceneView``): at half size while frames change or the mouse turns the
+view, in full as soon as they stop.
 
 Keys: Left/Right step one frame (with Shift ten), Space plays/pauses,
 Home/End go to the first/last frame, Ctrl+O opens a session, Ctrl+S saves a

@@ -17,6 +17,9 @@ does not depend on where the numbers came from; which one is printed).
 The window needs a display: without ``DISPLAY`` the script re-runs itself
 under ``xvfb-run``.  Launch time is measured in a fresh child process from
 its start (Python start-up and imports included) to the first frame painted.
+A frame change is timed until the window has painted it; while frames change
+the 3D view is a half-size preview (``_SceneView``), so the time until its
+full-size image follows the last change is printed as well.
 """
 
 from __future__ import annotations
