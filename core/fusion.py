@@ -95,8 +95,11 @@ GATE_MEMORY = 31
 #: intersection places the elbow; below it the axes are too nearly parallel.
 MIN_BEND_DEG = 15.0
 #: Smallest bend at which ``upper x fore`` gives the hinge axis: their
-#: direction errors grow as 1 / sin(bend) in the cross product.
-HINGE_MIN_BEND_DEG = 30.0
+#: direction errors grow as 1 / sin(bend) in the cross product.  Measured on the
+#: default phantom's motion session against the true hinge: at 15-30 degrees of
+#: bend the axes' hinge is off by 4.8 degrees (mean), the fitted elbow section's
+#: own major axis by 10.7; below 15 the section's axis is better (6.8 vs 8.5).
+HINGE_MIN_BEND_DEG = 15.0
 #: Bent-arm frames whose segment lengths must be known before straight-arm
 #: elbows are placed at those lengths instead of the 2D length ratio.
 BENT_LENGTHS_MIN = 5
