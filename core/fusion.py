@@ -171,6 +171,21 @@ def _plane_normal(
     return d / n if n > 0 else None
 
 
+def _mean_axis(e: JointEllipse, window: list[JointEllipse]) -> NDArray:
+    """The window's mean major axis (axes are lines) in ``e``'s plane.
+
+    The principal eigenvector of the summed outer products ``m m^T`` of the
+    axes projected onto ``e``'s plane; ``e.major`` when they cancel out.
+    """
+    n = e.normal
+    proj = np.array([w.major - (w.major @ n) * n for w in window])
+    vals, vecs = np.linalg.eigh(proj.T @ proj)
+    if vals[-1] - vals[-2] < 1e-9:
+        return e.major
+    m = vecs[:, -1] - (vecs[:, -1] @ n) * n
+    return m / np.linalg.norm(m)
+
+
 def _points_changed(a: Mapping[str, Mapping[str, NDArray | None]],
                     b: Mapping[str, Mapping[str, NDArray | None]]) -> bool:
     """Whether any view's contour points of any joint differ between ``a`` and ``b``."""
@@ -861,5 +876,6 @@ class FrameFusion:
                 ellipses[j] = e
                 continue
             c = np.mean([w.centre for w in window], axis=0)
-            ellipses[j] = JointEllipse(centre=c, normal=e.normal, major=e.major, a=e.a, b=e.b)
+            ellipses[j] = JointEllipse(centre=c, normal=e.normal, major=_mean_axis(e, window),
+                                       a=e.a, b=e.b)
         return frame_result(mid.frame, mid.time_s, ellipses, self.side)

@@ -133,6 +133,29 @@ def test_temporal_filter_emits_every_frame_once_in_order(rig, n):
         assert math.isnan(r.angles["elbow_angle_deg"])
 
 
+def test_temporal_filter_averages_axes_as_lines(rig):
+    # wrist axes turning 2 degrees a frame in the plane x = const, every other one stored
+    # with the opposite sign (an axis is a line): the centred mean is the middle frame's
+    fusion = FrameFusion(rig, "right", smooth=True, window=5)
+    angles = np.radians(10.0 + 2.0 * np.arange(7))
+
+    def wrist(k: int) -> JointEllipse:
+        m = (-1) ** k * np.array([0.0, np.cos(angles[k]), np.sin(angles[k])])
+        return JointEllipse(np.array([0.0, 0.0, 1.0]), np.array([1.0, 0, 0]), m, 0.03, 0.02)
+
+    fusion._reconstruct = lambda frame, obs: {"shoulder": None, "elbow": None,
+                                               "wrist": wrist(frame)}
+    out = []
+    for k in range(7):
+        out += fusion.push(k, k / 15, {})
+    out += fusion.flush()
+    m = out[3].ellipses["wrist"].major
+    assert abs(m @ [0.0, np.cos(angles[3]), np.sin(angles[3])]) == pytest.approx(1.0, abs=1e-12)
+    # at the ends the window is cut: frame 0 averages frames 0-2, centred on frame 1's axis
+    m0 = out[0].ellipses["wrist"].major
+    assert abs(m0 @ [0.0, np.cos(angles[1]), np.sin(angles[1])]) == pytest.approx(1.0, abs=1e-12)
+
+
 def _elbow_obs(name: str, source: str) -> ViewObservation:
     none = dict.fromkeys(("shoulder", "elbow", "wrist"))
     pts = dict(none, elbow=np.array([[10.0, 0.0], [10.0, 8.0]]))
