@@ -12,6 +12,10 @@ and the default method, and prints:
   and the phantom's truth;
 * coverage (fraction of frame sets with an estimate) per joint on ``motion``.
 
+``--smooth`` also runs the default method with its optional temporal filter
+(``limbscope process --smooth``) on ``motion`` and prints it as
+``default+smooth``.
+
 Run it for several phantom variants (anthropometry, skin tone, camera
 layout)::
 
@@ -177,9 +181,10 @@ def _session(cache: Path, variant: str, protocol: str, frames: int | None) -> Pa
     return folder
 
 
-def _process(session: Path, method: str, workers: int) -> Path:
-    out = session.parent / f"{session.name}.results-{method}"
-    process_session(session, out, ProcessOptions(method=method, workers=workers))
+def _process(session: Path, method: str, workers: int, smooth: bool = False) -> Path:
+    out = session.parent / f"{session.name}.results-{method}{'-smooth' if smooth else ''}"
+    process_session(session, out, ProcessOptions(method=method, workers=workers,
+                                                  smooth_angles=smooth))
     return out
 
 
@@ -237,15 +242,18 @@ def static_table(
 
 
 def motion_report(
-    cache: Path, variant: str, frames: int | None, workers: int, summary: dict
+    cache: Path, variant: str, frames: int | None, workers: int, summary: dict,
+    smooth: bool = False,
 ) -> None:
     session = _session(cache, variant, "motion", frames)
     truth = read_ground_truth(session / "ground_truth.csv")
     print(f"\nmotion (thesis 5.1) [{variant}], {len(truth.frames)} frame sets")
-    for m in ("thesis", "default"):
-        r = read_results(_process(session, m, workers))
+    runs = [("thesis", False), ("default", False)] + ([("default", True)] if smooth else [])
+    for method, smoothed in runs:
+        m = "default+smooth" if smoothed else method
+        r = read_results(_process(session, method, workers, smoothed))
         cov = r.summary["coverage"]
-        print(f"  {m:8s} coverage " + "  ".join(f"{j} {100 * cov[j]:5.1f}%" for j in cov))
+        print(f"  {m:14s} coverage " + "  ".join(f"{j} {100 * cov[j]:5.1f}%" for j in cov))
         for col in DOFS:
             e = np.abs(angle_error(col, r.columns[col], truth.columns[col]))
             ok = np.isfinite(e)
@@ -277,7 +285,7 @@ def motion_report(
 
 def print_summary(summary: dict) -> None:
     print("\nSummary: max |error| per DoF on the static series (target in brackets)")
-    header = f"{'variant':12s} {'method':8s} " + " ".join(
+    header = f"{'variant':12s} {'method':14s} " + " ".join(
         f"{c.split('_deg')[0]:>15s}" for c in DOFS
     )
     print(header)
@@ -289,14 +297,14 @@ def print_summary(summary: dict) -> None:
                 f"{_fmt(np.nanmax(e) if e is not None and np.isfinite(e).any() else math.nan, 7)}"
                 f" [{TARGET_MAX[c]:.1f}]"
             )
-        print(f"{variant:12s} {m:8s} " + " ".join(f"{x:>15s}" for x in cells))
+        print(f"{variant:12s} {m:14s} " + " ".join(f"{x:>15s}" for x in cells))
     print("\nMAE per DoF on the static series")
     for (variant, m), d in summary.items():
         cells = [
             _fmt(np.nanmean(d[c]) if c in d and np.isfinite(d[c]).any() else math.nan, 7)
             for c in DOFS
         ]
-        print(f"{variant:12s} {m:8s} " + " ".join(f"{x:>15s}" for x in cells))
+        print(f"{variant:12s} {m:14s} " + " ".join(f"{x:>15s}" for x in cells))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -306,6 +314,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--protocols", default="yaw,pitch,roll,elbow,wrist,motion")
     ap.add_argument("--motion-frames", type=int, default=None, help="motion length (default 250)")
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--smooth", action="store_true",
+                    help="also run the default method with --smooth on motion")
     ap.add_argument(
         "--hold", type=int, default=1,
         help="frames per static table row (a held pose; each row reports their median); "
@@ -319,7 +329,8 @@ def main(argv: list[str] | None = None) -> int:
     for variant in args.variants.split(","):
         for protocol in args.protocols.split(","):
             if protocol == "motion":
-                motion_report(args.cache, variant, args.motion_frames, args.workers, summary)
+                motion_report(args.cache, variant, args.motion_frames, args.workers, summary,
+                              args.smooth)
             else:
                 static_table(args.cache, variant, protocol, args.workers, summary, args.hold)
     print_summary(summary)
