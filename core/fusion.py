@@ -95,8 +95,11 @@ GATE_MEMORY = 31
 #: intersection places the elbow; below it the axes are too nearly parallel.
 MIN_BEND_DEG = 15.0
 #: Smallest bend at which ``upper x fore`` gives the hinge axis: their
-#: direction errors grow as 1 / sin(bend) in the cross product.
-HINGE_MIN_BEND_DEG = 30.0
+#: direction errors grow as 1 / sin(bend) in the cross product.  Measured on the
+#: default phantom's motion session against the true hinge: at 15-30 degrees of
+#: bend the axes' hinge is off by 4.8 degrees (mean), the fitted elbow section's
+#: own major axis by 10.7; below 15 the section's axis is better (6.8 vs 8.5).
+HINGE_MIN_BEND_DEG = 15.0
 #: Bent-arm frames whose segment lengths must be known before straight-arm
 #: elbows are placed at those lengths instead of the 2D length ratio.
 BENT_LENGTHS_MIN = 5
@@ -166,6 +169,21 @@ def _plane_normal(
     d = ends[0] - ends[1]
     n = np.linalg.norm(d)
     return d / n if n > 0 else None
+
+
+def _mean_axis(e: JointEllipse, window: list[JointEllipse]) -> NDArray:
+    """The window's mean major axis (axes are lines) in ``e``'s plane.
+
+    The principal eigenvector of the summed outer products ``m m^T`` of the
+    axes projected onto ``e``'s plane; ``e.major`` when they cancel out.
+    """
+    n = e.normal
+    proj = np.array([w.major - (w.major @ n) * n for w in window])
+    vals, vecs = np.linalg.eigh(proj.T @ proj)
+    if vals[-1] - vals[-2] < 1e-9:
+        return e.major
+    m = vecs[:, -1] - (vecs[:, -1] @ n) * n
+    return m / np.linalg.norm(m)
 
 
 def _points_changed(a: Mapping[str, Mapping[str, NDArray | None]],
@@ -858,5 +876,6 @@ class FrameFusion:
                 ellipses[j] = e
                 continue
             c = np.mean([w.centre for w in window], axis=0)
-            ellipses[j] = JointEllipse(centre=c, normal=e.normal, major=e.major, a=e.a, b=e.b)
+            ellipses[j] = JointEllipse(centre=c, normal=e.normal, major=_mean_axis(e, window),
+                                       a=e.a, b=e.b)
         return frame_result(mid.frame, mid.time_s, ellipses, self.side)
