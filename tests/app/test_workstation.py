@@ -414,6 +414,22 @@ def test_view_without_gui_extra_names_the_install(session, monkeypatch, capsys):
     assert "pip install 'limbscope[gui]'" in capsys.readouterr().err
 
 
+def _shown_window(qtbot, session):
+    """(QApplication, review model, workstation) on ``session``, shown at the screen's top left."""
+    from limbscope.app.review_model import open_review
+    from limbscope.app.workstation import Workstation
+    from PySide6 import QtWidgets
+
+    model = open_review(session, warm_videos=True)
+    win = Workstation(model, prefetch=False)
+    qtbot.addWidget(win)
+    win.resize(760, 540)  # inside the Xvfb screen (pytest-xvfb: 800 x 600)
+    win.move(0, 0)
+    win.show()
+    qtbot.waitExposed(win)
+    return QtWidgets.QApplication.instance(), model, win
+
+
 def _screen_pixels(app, widget) -> np.ndarray:
     """What the X server shows of ``widget`` (RGB), not a fresh paint of it like ``grab``."""
     from PySide6 import QtGui
@@ -430,18 +446,7 @@ def _screen_pixels(app, widget) -> np.ndarray:
 @pytest.mark.skipif(GUI_SKIP is not None, reason=GUI_SKIP or "")
 def test_workstation_partial_repaints_leave_no_trails(qtbot, session):
     """Plots repaint only around the cursor: after many steps the screen equals a full paint."""
-    from limbscope.app.review_model import open_review
-    from limbscope.app.workstation import Workstation
-    from PySide6 import QtWidgets
-
-    app = QtWidgets.QApplication.instance()
-    model = open_review(session, warm_videos=True)
-    win = Workstation(model, prefetch=False)
-    qtbot.addWidget(win)
-    win.resize(760, 540)  # inside the Xvfb screen (pytest-xvfb: 800 x 600)
-    win.move(0, 0)
-    win.show()
-    qtbot.waitExposed(win)
+    app, model, win = _shown_window(qtbot, session)
     try:
         qtbot.waitUntil(lambda: win.views_shown >= 1, timeout=10000)
         for row in [*range(1, N_FRAMES), 3, N_FRAMES - 1, 0, 7]:
@@ -515,19 +520,8 @@ def test_workstation_imports_neither_pyvista_nor_matplotlib():
 @pytest.mark.gui
 @pytest.mark.skipif(GUI_SKIP is not None, reason=GUI_SKIP or "")
 def test_3d_view_previews_while_frames_change_then_shows_full_image(qtbot, session):
-    """Stepping shows a reduced-size 3D render at once; when it stops, the full render replaces it."""
-    from limbscope.app.review_model import open_review
-    from limbscope.app.workstation import Workstation
-    from PySide6 import QtWidgets
-
-    app = QtWidgets.QApplication.instance()
-    model = open_review(session, warm_videos=True)
-    win = Workstation(model, prefetch=False)
-    qtbot.addWidget(win)
-    win.resize(760, 540)  # inside the Xvfb screen (pytest-xvfb: 800 x 600)
-    win.move(0, 0)
-    win.show()
-    qtbot.waitExposed(win)
+    """Stepping shows a reduced-size 3D render at once; when it stops, the full render follows."""
+    app, model, win = _shown_window(qtbot, session)
     view = win.view3d
     try:
         qtbot.waitUntil(lambda: win.frames_shown >= 1, timeout=10000)
