@@ -307,14 +307,19 @@ def test_workstation_window_under_xvfb(qtbot, session, tmp_path, monkeypatch):
 
         left = QtCore.Qt.MouseButton.LeftButton
         mouse(QtCore.QEvent.Type.MouseButtonPress, c, left)
+        previews, renders = view.previews, view.renders
         for dx in range(10, 110, 10):
             mouse(QtCore.QEvent.Type.MouseMove, c + QtCore.QPointF(dx, 0), left)
+        # while the button is held each move shows a reduced-size render ...
+        assert view.previews >= previews + 10 and view.preview_shown
         mouse(
             QtCore.QEvent.Type.MouseButtonRelease,
             c + QtCore.QPointF(100, 0),
             QtCore.Qt.MouseButton.NoButton,
         )
         assert np.linalg.norm(np.array(cam.GetPosition()) - before) > 1e-3
+        # ... and the release the full image
+        assert view.renders > renders and not view.preview_shown
         for key in (QtCore.Qt.Key.Key_W, QtCore.Qt.Key.Key_Q):  # (E is the engine-2D shortcut)
             qtbot.keyClick(view, key)
         assert win.isVisible() and win.scene.bones["humerus"].GetProperty().GetRepresentation() == 2
@@ -409,6 +414,22 @@ def test_view_without_gui_extra_names_the_install(session, monkeypatch, capsys):
     assert "pip install 'limbscope[gui]'" in capsys.readouterr().err
 
 
+def _shown_window(qtbot, session):
+    """(QApplication, review model, workstation) on ``session``, shown at the screen's top left."""
+    from limbscope.app.review_model import open_review
+    from limbscope.app.workstation import Workstation
+    from PySide6 import QtWidgets
+
+    model = open_review(session, warm_videos=True)
+    win = Workstation(model, prefetch=False)
+    qtbot.addWidget(win)
+    win.resize(760, 540)  # inside the Xvfb screen (pytest-xvfb: 800 x 600)
+    win.move(0, 0)
+    win.show()
+    qtbot.waitExposed(win)
+    return QtWidgets.QApplication.instance(), model, win
+
+
 def _screen_pixels(app, widget) -> np.ndarray:
     """What the X server shows of ``widget`` (RGB), not a fresh paint of it like ``grab``."""
     from PySide6 import QtGui
@@ -425,18 +446,7 @@ def _screen_pixels(app, widget) -> np.ndarray:
 @pytest.mark.skipif(GUI_SKIP is not None, reason=GUI_SKIP or "")
 def test_workstation_partial_repaints_leave_no_trails(qtbot, session):
     """Plots repaint only around the cursor: after many steps the screen equals a full paint."""
-    from limbscope.app.review_model import open_review
-    from limbscope.app.workstation import Workstation
-    from PySide6 import QtWidgets
-
-    app = QtWidgets.QApplication.instance()
-    model = open_review(session, warm_videos=True)
-    win = Workstation(model, prefetch=False)
-    qtbot.addWidget(win)
-    win.resize(760, 540)  # inside the Xvfb screen (pytest-xvfb: 800 x 600)
-    win.move(0, 0)
-    win.show()
-    qtbot.waitExposed(win)
+    app, model, win = _shown_window(qtbot, session)
     try:
         qtbot.waitUntil(lambda: win.views_shown >= 1, timeout=10000)
         for row in [*range(1, N_FRAMES), 3, N_FRAMES - 1, 0, 7]:
@@ -505,3 +515,45 @@ def test_workstation_imports_neither_pyvista_nor_matplotlib():
         pytest.skip("GUI extra missing")
     assert res.returncode == 0, res.stderr
     assert res.stdout.strip() == "", f"imported: {res.stdout.strip()}"
+
+
+@pytest.mark.gui
+@pytest.mark.skipif(GUI_SKIP is not None, reason=GUI_SKIP or "")
+def test_3d_view_previews_while_frames_change_then_shows_full_image(qtbot, session):
+    """Stepping shows a reduced-size 3D render at once; when it stops, the full render follows."""
+    app, model, win = _shown_window(qtbot, session)
+    view = win.view3d
+    try:
+        qtbot.waitUntil(lambda: win.frames_shown >= 1, timeout=10000)
+        assert not view.preview_shown  # a session's first frame is drawn in full
+        renders, previews = view.renders, view.previews
+        for row in (1, 2, 3):
+            model.set_row(row)
+        assert view.previews == previews + 3 and view.renders == renders
+        assert view.preview_shown
+        preview = view.image()
+        qtbot.waitUntil(lambda: not view.preview_shown, timeout=5000)
+        assert view.renders == renders + 1
+        full = view.image()
+        h, w = full.shape[:2]
+        assert (w, h) == tuple(win.render_window.GetSize()) and preview.shape == full.shape
+        assert full.std() > 10  # the scene, not a blank background
+        # the full image is the scene rendered at full size, as a plain render gives it
+        win.render_window.Render()
+        np.testing.assert_array_equal(view.image(), full)
+        # the preview is the same view at half the resolution: equal once both are shrunk
+        # to a quarter (edges and text differ by a few grey levels on average, not the framing)
+        small = [cv2.resize(im, (w // 4, h // 4), interpolation=cv2.INTER_AREA).astype(int)
+                 for im in (preview, full)]
+        assert np.abs(small[0] - small[1]).mean() < 2.5  # 1.4 measured
+        # and the drawn parts lie where they are in the full image (centroid within 2 px)
+        bg = np.round(np.array(win.scene.renderer.GetBackground()) * 255)
+        cen = [np.argwhere(np.abs(im - bg).sum(-1) > 60).mean(axis=0) for im in small]
+        assert np.linalg.norm(cen[0] - cen[1]) < 2
+        # and the screen shows it (up to the 16-bit colour depth of pytest-xvfb's screen)
+        qtbot.wait(50)
+        shown = _screen_pixels(app, view)
+        assert shown.shape == full.shape
+        assert np.abs(shown.astype(int) - full).max() <= 8
+    finally:
+        win.close()
