@@ -39,6 +39,8 @@ __all__ = [
     "MedialLine",
     "zhang_suen",
     "longest_path",
+    "skeleton_graph",
+    "skeleton_nodes",
     "medial_line",
     "contour_of",
     "resample_polyline",
@@ -75,6 +77,35 @@ _NBR = ((-1, 0), (-1, 1), (0, 1), (1, 1), (1, 0), (1, -1), (0, -1), (-1, -1))
 _CODE_KERNEL = np.zeros((3, 3), np.float32)
 for _bit, (_dy, _dx) in enumerate(_NBR):
     _CODE_KERNEL[1 + _dy, 1 + _dx] = 1 << _bit
+
+
+# crossing number (0 -> 1 transitions around the 8 neighbours) of every neighbour code
+_CROSSINGS = np.array(
+    [sum(((c >> i) & 1) < ((c >> ((i + 1) % 8)) & 1) for i in range(8)) for c in range(256)],
+    np.uint8,
+)
+
+
+def skeleton_nodes(skeleton: NDArray) -> tuple[NDArray, NDArray]:
+    """End and junction pixels of a thin skeleton, by the crossing number.
+
+    A skeleton pixel whose 8 neighbours, read around it, switch from background
+    to skeleton once is an end; three or more times, a junction (a line pixel
+    switches twice).  The staircase steps of an 8-connected line are not
+    junctions by this count, unlike by the neighbour count.
+
+    Parameters
+    ----------
+    skeleton : (H, W) 0/1 (e.g. :func:`zhang_suen`)
+
+    Returns
+    -------
+    ends, junctions : (H, W) bool
+    """
+    img = (np.asarray(skeleton) > 0).astype(np.uint8)
+    a = cv2.LUT(_codes(img), _CROSSINGS)
+    on = img > 0
+    return on & (a == 1), on & (a >= 3)
 
 
 def _codes(img: NDArray) -> NDArray:
@@ -153,6 +184,19 @@ def longest_path(skeleton: NDArray) -> NDArray:
         path.append(prev[path[-1]])
     path = np.array(path[::-1])
     return np.stack([xs[path], ys[path]], axis=1).astype(float)
+
+
+def skeleton_graph(skeleton: NDArray) -> tuple[NDArray, NDArray, sparse.csr_matrix]:
+    """Pixel graph of an 8-connected skeleton.
+
+    Returns
+    -------
+    xs, ys : (n,) int pixel coordinates in raster order
+    graph : (n, n) symmetric CSR matrix, weights 1 (4-neighbours) and sqrt 2 (diagonals)
+    """
+    ys, xs = np.nonzero(skeleton)
+    g = _pixel_graph(xs, ys, skeleton.shape)
+    return xs, ys, (g + g.T).tocsr()
 
 
 def _pixel_graph(xs: NDArray, ys: NDArray, shape: tuple[int, int]) -> sparse.csr_matrix:

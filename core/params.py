@@ -185,6 +185,8 @@ class EngineParams:
     bg_min_sigma: float = 4.0
     shadow_tau: float = 0.5
     shadow_chroma: float = 0.08
+    #: segment.rescue_shadowed_skin: least (r, g) * 255 shift from the background (400 = off)
+    shadow_skin_min_shift: float = 6.0
     skin_filter: str = "adaptive"
     skin_hue_min_deg: float = -25.0
     skin_hue_max_deg: float = 60.0
@@ -196,6 +198,10 @@ class EngineParams:
     skin_min_samples: int = 200
     skin_half_resolution: bool = True
     arm_isolation: bool = True
+    #: segment.split_limbs: a skeleton branch is a limb when this many junction radii long
+    limb_branch_radii: float = 2.5
+    #: segment.split_limbs: most turn (deg) of a skeleton path through a junction on one limb
+    limb_turn_deg: float = 45.0
     open_frac: float = 0.004
     close_frac: float = 0.01
     min_component_frac: float = 0.001
@@ -239,6 +245,8 @@ class EngineParams:
             "head_radius_ratio",
             "head_half_width_scale",
             "neck_length_scale",
+            "limb_branch_radii",
+            "limb_turn_deg",
         )
         for name in positive:
             if getattr(self, name) <= 0:

@@ -38,8 +38,10 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from limbscope.core.medial import skeleton_graph, skeleton_nodes, zhang_suen
 from limbscope.core.params import EngineParams
 from numpy.typing import NDArray
+from scipy.sparse import csgraph
 
 __all__ = [
     "BackgroundModel",
@@ -48,8 +50,10 @@ __all__ = [
     "thesis_hsv_skin",
     "chroma_skin_prior",
     "skin_mask",
+    "rescue_shadowed_skin",
     "clean_mask",
     "isolate_arm",
+    "split_limbs",
     "side_direction",
     "up_direction",
     "lab_direction",
@@ -122,6 +126,7 @@ class BackgroundModel:
         if any(f.shape != shape for f in frames):
             raise ValueError("background frames: frames differ in size")
         self._shape = shape
+        self._mean_u8 = None
         p = self.params
         if self.kind == "mog2":
             mog = cv2.createBackgroundSubtractorMOG2(
@@ -152,6 +157,17 @@ class BackgroundModel:
         (H, W) uint8
             255 where foreground, 0 for background and shadow.
         """
+        return self.foreground_and_shadow(image)[0]
+
+    def foreground_and_shadow(self, image: NDArray) -> tuple[NDArray, NDArray]:
+        """Foreground mask of one frame and the pixels the shadow test took out of it.
+
+        Returns
+        -------
+        foreground, shadow : (H, W) uint8
+            255 where foreground (shadows removed), resp. where a pixel differs
+            from the background but was labelled shadow.
+        """
         _check_image(image)
         if self._shape is None:
             raise RuntimeError("BackgroundModel.foreground called before learn()")
@@ -161,10 +177,19 @@ class BackgroundModel:
             )
         if self._mog is not None:
             raw = self._mog.apply(image, learningRate=0)
-            return np.where(raw == 255, 255, 0).astype(np.uint8)  # 127 = shadow
+            fg = cv2.compare(raw, 255, cv2.CMP_EQ)
+            return fg, cv2.compare(raw, 127, cv2.CMP_EQ)  # 127 = shadow
         return self._gaussian_foreground(image)
 
-    def _gaussian_foreground(self, image: NDArray) -> NDArray:
+    def background_image(self) -> NDArray:
+        """The learned background, BGR uint8 ``(H, W, 3)`` (the per-pixel mean, or MOG2's)."""
+        if self._shape is None:
+            raise RuntimeError("BackgroundModel.background_image called before learn()")
+        if self._mean_u8 is None:
+            self._mean_u8 = self._mog.getBackgroundImage()
+        return self._mean_u8
+
+    def _gaussian_foreground(self, image: NDArray) -> tuple[NDArray, NDArray]:
         """Per-channel test |I - mu| > k sigma (k = sqrt(bg_var_threshold)), then the shadow test.
 
         The test runs in uint8 OpenCV arithmetic over the whole image; the
@@ -178,21 +203,25 @@ class BackgroundModel:
         fg3 = cv2.compare(diff, self._thresh_u8, cv2.CMP_GT)
         # any channel over its threshold: the grey level of a 0/255 image is > 0 exactly then
         fg = cv2.compare(cv2.cvtColor(fg3, cv2.COLOR_BGR2GRAY), 0, cv2.CMP_GT)
+        sh = np.zeros_like(fg)
         n = cv2.countNonZero(fg)
         if n == 0:
-            return fg
+            return fg, sh
         x, y, w, h = cv2.boundingRect(fg)
         if w * h <= 3 * n:
             box = (slice(y, y + h), slice(x, x + w))
             px = cv2.split(image[box].astype(np.float32))
             shadow = self._shadow(*px, *(q[box] for q in self._planes))
-            fg[box][shadow & (fg[box] > 0)] = 0
-            return fg
+            shadow &= fg[box] > 0
+            fg[box][shadow] = 0
+            sh[box][shadow] = 255
+            return fg, sh
         idx = np.flatnonzero(fg.ravel())
         px = [c.ravel()[idx].astype(np.float32) for c in cv2.split(image)]
         shadow = self._shadow(*px, *(q.ravel()[idx] for q in self._planes))
         fg.reshape(-1)[idx[shadow]] = 0
-        return fg
+        sh.reshape(-1)[idx[shadow]] = 255
+        return fg, sh
 
     def _shadow(self, b, g, r, mb, mg, mr, den) -> NDArray:
         """Shadow test per pixel (float32 arrays of one shape; ``den = |mu|^2 + 1e-6``).
@@ -338,12 +367,15 @@ class SkinModel:
         self.mean: NDArray | None = None  # (2,)
         self.cov: NDArray | None = None  # (2, 2)
 
-    def classify(self, pixels: NDArray) -> NDArray:
+    def classify(self, pixels: NDArray, update: bool = True) -> NDArray:
         """Skin test of a list of foreground pixels.
 
         Parameters
         ----------
         pixels : (N, 3) uint8 BGR
+        update : bool
+            Adaptive model: refit (and blend) the Gaussian on these pixels
+            first; False tests them against the current model only.
 
         Returns
         -------
@@ -359,12 +391,12 @@ class SkinModel:
         prior = chroma_skin_prior(pixels, self.params)
         if kind == "chroma":
             return prior
-        return self._adaptive(pixels, prior)
+        return self._adaptive(pixels, prior, update)
 
-    def _adaptive(self, pixels: NDArray, prior: NDArray) -> NDArray:
+    def _adaptive(self, pixels: NDArray, prior: NDArray, update: bool = True) -> NDArray:
         p = self.params
         rg = _rg(pixels)
-        if int(prior.sum()) >= p.skin_min_samples:
+        if update and int(prior.sum()) >= p.skin_min_samples:
             sample = rg[prior]
             step = max(1, len(sample) // 4000)  # a regular subsample is enough for 5 numbers
             mean, cov = _robust_gaussian(sample[::step], p.skin_adapt_iterations)
@@ -459,6 +491,75 @@ def skin_mask(
         out[: up.shape[0], : up.shape[1]] = up
         return out if fg is None else cv2.bitwise_and(out, fg)
     return _classify_image(cv2.GaussianBlur(image, (5, 5), 1.0), fg, skin_model)
+
+
+def rescue_shadowed_skin(
+    image: NDArray,
+    shadow: NDArray,
+    background: BackgroundModel,
+    skin_model: SkinModel,
+    params: EngineParams | None = None,
+) -> NDArray:
+    """The shadow-labelled pixels that are skin: skin in front of a lighter background.
+
+    The shadow test (brightness ratio in ``[shadow_tau, 1)``, small colour
+    distortion relative to the background's brightness) also takes light,
+    low-chroma skin in front of a light grey wall for its shadow: the skin is
+    darker than the wall and its colour distortion, scaled by the wall's
+    brightness, is small.  A cast shadow keeps the chromaticity of the surface
+    it falls on; skin in front of a non-skin surface does not.  A shadow pixel
+    is therefore given back to the foreground when (a) the per-session skin
+    model accepts it (without learning from it) and (b) its normalised
+    chromaticity (r, g) * 255 lies at least ``shadow_skin_min_shift`` from the
+    background's at that pixel.  Colours are those of the pixel's 2 x 2 cell
+    mean (what the half-resolution skin test sees; sensor noise in (r, g) is a
+    few units on single pixels).
+
+    Only with the adaptive skin model, once it has been fitted: the chroma
+    prior alone accepts shadows on warm surfaces (wood, beige walls).
+
+    Parameters
+    ----------
+    image : (H, W, 3) uint8 BGR
+    shadow : (H, W) uint8 0/255, from :meth:`BackgroundModel.foreground_and_shadow`
+
+    Returns
+    -------
+    (H, W) uint8 0/255 of the rescued pixels (a subset of ``shadow``).
+    """
+    p = params or skin_model.params
+    out = np.zeros_like(shadow)
+    if p.skin_filter != "adaptive" or skin_model.mean is None:
+        return out
+    nz = cv2.findNonZero(shadow)  # C speed: the shadow is a few thousand pixels of a frame
+    if nz is None:
+        return out
+    nz = nz.reshape(-1, 2)
+    xs, ys = nz[:, 0], nz[:, 1]
+    H, W = shadow.shape
+    # the pixel's 2 x 2 cell (clamped at the last row / column of an odd-sized image)
+    y0 = np.minimum(ys & ~1, H - 2) if H >= 2 else ys
+    x0 = np.minimum(xs & ~1, W - 2) if W >= 2 else xs
+    dy = (np.minimum(y0 + 1, H - 1) - y0) * W
+    dx = np.minimum(x0 + 1, W - 1) - x0
+    flat = image.reshape(-1, 3)
+    i = y0 * W + x0
+    acc = flat.take(i, axis=0).astype(np.uint16)
+    acc += flat.take(i + dx, axis=0)
+    i += dy
+    acc += flat.take(i, axis=0)
+    acc += flat.take(i + dx, axis=0)
+    acc += 2
+    acc >>= 2
+    cell = acc.astype(np.uint8)
+    ok = skin_model.classify(cell, update=False)
+    if not ok.any():
+        return out
+    ys, xs = ys[ok], xs[ok]
+    d = _rg(cell[ok]) - _rg(background.background_image().reshape(-1, 3).take(ys * W + xs, axis=0))
+    far = np.einsum("ij,ij->i", d, d) >= np.float32(p.shadow_skin_min_shift) ** 2
+    out[ys[far], xs[far]] = 255
+    return out
 
 
 def _classify_image(smooth: NDArray, foreground: NDArray | None, skin_model: SkinModel) -> NDArray:
@@ -692,6 +793,7 @@ def isolate_arm(
     previous: NDArray | None = None,
     side_dir: NDArray | None = None,
     midline_px: NDArray | None = None,
+    params: EngineParams | None = None,
 ) -> tuple[NDArray, str]:
     """Keep the skin component that is the studied arm.
 
@@ -715,6 +817,10 @@ def isolate_arm(
     4. Otherwise the most elongated of the components at least 20 % of the
        largest (second-moment axis ratio): arms are long, heads round.
 
+    With ``params`` the chosen component is then split into limbs where limbs
+    touch or cross (:func:`split_limbs`), and the same rules, in the same
+    order, pick the studied arm among its limbs.
+
     Parameters
     ----------
     skin : (H, W) uint8 0/255 cleaned skin-and-foreground mask
@@ -732,7 +838,15 @@ def isolate_arm(
     areas = stats[1:, cv2.CC_STAT_AREA]
     cand = [i + 1 for i in range(n - 1)]
     if n == 2:
-        return cv2.compare(labels, 1, cv2.CMP_EQ), "single component"
+        return _split_pick(
+            cv2.compare(labels, 1, cv2.CMP_EQ),
+            "single component",
+            params,
+            hints_px,
+            previous,
+            side_dir,
+            midline_px,
+        )
     pick, rule = None, ""
     if hints_px is not None and len(hints_px):
         pick, rule = _pick_by_hints(labels, hints_px, skin.shape), "hints"
@@ -752,7 +866,213 @@ def isolate_arm(
     if pick is None:
         pick = max(big, key=lambda i: _elongation(labels == i))
         rule = "most elongated"
-    return cv2.compare(labels, int(pick), cv2.CMP_EQ), rule
+    return _split_pick(
+        cv2.compare(labels, int(pick), cv2.CMP_EQ),
+        rule,
+        params,
+        hints_px,
+        previous,
+        side_dir,
+        midline_px,
+    )
+
+
+def _split_pick(
+    comp: NDArray,
+    rule: str,
+    params: EngineParams | None,
+    hints_px: NDArray | None,
+    previous: NDArray | None,
+    side_dir: NDArray | None,
+    midline_px: NDArray | None,
+) -> tuple[NDArray, str]:
+    """The chosen component, or its limb that :func:`isolate_arm`'s rules pick."""
+    if params is None:
+        return comp, rule
+    pieces = split_limbs(comp, params)
+    if len(pieces) == 1:
+        return comp, rule
+    k, why = None, ""
+    if hints_px is not None and len(hints_px):
+        lab = np.zeros(comp.shape, np.int32)
+        for i, m in enumerate(pieces):  # overlaps go to the later piece: only votes near them
+            lab[m > 0] = i + 1
+        k = _pick_by_hints(lab, hints_px, comp.shape)
+        k, why = (None, "") if k is None else (k - 1, "hints")
+    if k is None and previous is not None and previous.any():
+        ov = [cv2.countNonZero(cv2.bitwise_and(m, previous)) for m in pieces]
+        if max(ov) > 0:
+            k, why = int(np.argmax(ov)), "previous frame"
+            if side_dir is not None and midline_px is not None:
+                mid = float(np.asarray(midline_px, float) @ np.asarray(side_dir, float))
+                if _mask_extreme(pieces[k], side_dir) < mid:
+                    k, why = None, ""
+    if k is None and side_dir is not None:
+        k, why = int(np.argmax([_mask_extreme(m, side_dir) for m in pieces])), "studied side"
+    if k is None:
+        k, why = int(np.argmax([_elongation(m > 0) for m in pieces])), "most elongated"
+    return pieces[k], f"{rule}; limb {k + 1}/{len(pieces)} by {why}"
+
+
+def _mask_extreme(m: NDArray, d: NDArray) -> float:
+    cs, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    pts = np.vstack([c.reshape(-1, 2) for c in cs]).astype(float)
+    return float((pts @ np.asarray(d, float)).max())
+
+
+def split_limbs(mask: NDArray, params: EngineParams | None = None) -> list[NDArray]:
+    """Split one skin component into limbs where limbs touch or cross.
+
+    Two limbs that touch or overlap in the image (a forearm across the other
+    arm, the studied arm in front of the other shoulder) make one component
+    whose skeleton branches where they meet; the thesis' longest branch then
+    runs from one limb into the other.  A limb runs *through* such a junction
+    nearly straight (good continuation), the limb it touches leaves it at an
+    angle.  Rule:
+
+    * the skeleton (the same downsampled Zhang-Suen thinning as the medial
+      line) has ends and junctions (crossing number); an end is a *limb end*
+      when its branch is at least ``limb_branch_radii`` junction radii long
+      (shorter ones are thumbs, fingers, bumps, and are kept with any limb);
+    * with at most two limb ends there is nothing to split: ``[mask]``;
+    * otherwise every skeleton path between two limb ends that turns by at most
+      ``limb_turn_deg`` at each junction it passes (directions over two
+      junction radii either side) is a limb; the longest first, a path half
+      covered by an accepted limb is a duplicate; each limb end left over is a
+      limb from it to the nearest accepted one (the stem of a T);
+    * each limb's mask is the component less the discs (distance-transform
+      radius) of the other limbs' skeleton pixels, its own discs kept, and
+      only the connected part holding its skeleton.
+
+    When no path passes its junctions straight (three limbs meeting in a Y),
+    the component is returned whole.
+
+    Parameters
+    ----------
+    mask : (H, W) uint8 0/255, one component
+
+    Returns
+    -------
+    list of (H, W) uint8 0/255 masks, ``[mask]`` when it is one limb.
+    """
+    p = params or EngineParams()
+    x, y, w, h = cv2.boundingRect(mask)
+    if w < 3 or h < 3:
+        return [mask]
+    pad = 2
+    crop = np.zeros((h + 2 * pad, w + 2 * pad), np.uint8)
+    crop[pad:-pad, pad:-pad] = cv2.compare(mask[y : y + h, x : x + w], 0, cv2.CMP_GT)
+    dt = cv2.distanceTransform(crop, cv2.DIST_L2, 3)
+    f = max(1, int(float(dt.max()) / p.medial_target_radius_px))
+    small = crop
+    if f > 1:
+        small = cv2.resize(
+            crop,
+            (max(1, crop.shape[1] // f), max(1, crop.shape[0] // f)),
+            interpolation=cv2.INTER_AREA,
+        )
+    small = cv2.compare(cv2.GaussianBlur(small, (5, 5), 1.0), 127, cv2.CMP_GT)
+    sk = zhang_suen(small)
+    ends, junc = skeleton_nodes(sk)
+    if np.count_nonzero(ends) <= 2 or not junc.any():
+        return [mask]
+    xs, ys, g = skeleton_graph(sk)
+    n = len(xs)
+    index = np.full(sk.shape, -1, np.int64)
+    index[ys, xs] = np.arange(n)
+    rad = cv2.distanceTransform(small, cv2.DIST_L2, 3)[ys, xs].astype(float)
+    e_id, j_id = index[ends], index[junc]
+    dj, _, src = csgraph.dijkstra(
+        g, directed=False, indices=j_id, min_only=True, return_predecessors=True
+    )
+    limb = [
+        int(e)
+        for e in e_id
+        if np.isfinite(dj[e]) and dj[e] >= p.limb_branch_radii * max(rad[src[e]], 1.0)
+    ]
+    if len(limb) <= 2:
+        return [mask]
+    limb = sorted(limb, key=lambda e: -dj[e])[:8]  # more limbs than that: the longest
+    dist, pred = csgraph.dijkstra(g, directed=False, indices=limb, return_predecessors=True)
+    # a shortest path can cut past a junction pixel diagonally: its 3 x 3 neighbourhood counts
+    is_j = cv2.dilate(junc.astype(np.uint8), np.ones((3, 3), np.uint8))[ys, xs] > 0
+    pts = np.stack([xs, ys], axis=1).astype(float)
+    paths = []
+    for a in range(len(limb)):
+        prev = pred[a].tolist()
+        for b in range(a + 1, len(limb)):
+            if not np.isfinite(dist[a, limb[b]]):
+                continue
+            path = [limb[b]]
+            while path[-1] != limb[a]:
+                path.append(prev[path[-1]])
+            path = np.array(path[::-1])
+            if _max_turn(pts[path], is_j[path], rad[path]) <= p.limb_turn_deg:
+                paths.append((float(dist[a, limb[b]]), path))
+    if not paths:
+        return [mask]
+    paths.sort(key=lambda t: -t[0])
+    pieces: list[NDArray] = []
+    covered = np.zeros(n, bool)
+    for _, path in paths:
+        if covered[path].mean() >= 0.5:
+            continue
+        pieces.append(path)
+        covered[path] = True
+    left = [e for e in limb if not covered[e]]
+    if left:
+        _, back, _ = csgraph.dijkstra(
+            g,
+            directed=False,
+            indices=np.flatnonzero(covered),
+            min_only=True,
+            return_predecessors=True,
+        )
+        back = back.tolist()
+        for e in left:
+            stub = [e]
+            while not covered[stub[-1]] and back[stub[-1]] >= 0:
+                stub.append(back[stub[-1]])
+            pieces.append(np.array(stub))
+            covered[stub] = True
+    if len(pieces) <= 1:
+        return [mask]
+
+    def discs(ids: NDArray) -> NDArray:
+        m = np.zeros_like(crop)
+        for i in ids:
+            c = (int(round((xs[i] + 0.5) * f - 0.5)), int(round((ys[i] + 0.5) * f - 0.5)))
+            cv2.circle(m, c, int(math.ceil((rad[i] + 1.0) * f)), 255, -1)
+        return m
+
+    own = [discs(pc) for pc in pieces]
+    out = []
+    for i, pc in enumerate(pieces):
+        others = np.setdiff1d(np.concatenate([q for j, q in enumerate(pieces) if j != i]), pc)
+        m = cv2.subtract(crop, cv2.subtract(discs(others), own[i]))
+        k, labels, stats = _components(m)
+        if k > 2:
+            ov = np.bincount(labels[own[i] > 0].ravel(), minlength=k)[1:]
+            m = cv2.compare(labels, int(np.argmax(ov)) + 1, cv2.CMP_EQ)
+        full = np.zeros_like(mask)
+        full[y : y + h, x : x + w] = m[pad:-pad, pad:-pad]
+        out.append(full)
+    return out
+
+
+def _max_turn(pts: NDArray, at_junction: NDArray, rad: NDArray) -> float:
+    """Largest turn (degrees) of a skeleton path at its junctions, over 2 radii either side."""
+    worst = 0.0
+    last = len(pts) - 1
+    for k in np.flatnonzero(at_junction):
+        m = max(2, int(math.ceil(2.0 * rad[k])))
+        i0, i1 = max(0, k - m), min(last, k + m)
+        if i0 == k or i1 == k:
+            continue
+        u, v = pts[k] - pts[i0], pts[i1] - pts[k]
+        c = float(u @ v) / max(float(np.hypot(*u) * np.hypot(*v)), 1e-9)
+        worst = max(worst, math.degrees(math.acos(min(1.0, max(-1.0, c)))))
+    return worst
 
 
 def _extreme(labels: NDArray, stat: NDArray, i: int, d: NDArray) -> float:
@@ -830,7 +1150,8 @@ def segment_view(
     Thesis 4.6.1-4.6.2: silhouette = foreground AND skin.
     """
     p = params or EngineParams()
-    fg = background.foreground(image)
+    fg, shadow = background.foreground_and_shadow(image)
+    fg = cv2.bitwise_or(fg, rescue_shadowed_skin(image, shadow, background, skin_model, p))
     H, W = fg.shape
     size = (W, H)
     # work inside the person's bounding box (specks opened away first): same result, less work
@@ -857,7 +1178,7 @@ def segment_view(
     body, head = remove_head(skin_c, fg_c, up_dir, p, image_size=size, protect=protect)
     midline = None if head is None else head[0]
     arm[box], rule = isolate_arm(
-        body, hints_px=hints, previous=prev, side_dir=side_dir, midline_px=midline
+        body, hints_px=hints, previous=prev, side_dir=side_dir, midline_px=midline, params=p
     )
     if head is not None:
         rule += " (head removed)"
