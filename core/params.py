@@ -200,8 +200,8 @@ class EngineParams:
     arm_isolation: bool = True
     #: segment.split_limbs: a skeleton branch is a limb when this many junction radii long
     limb_branch_radii: float = 2.5
-    #: segment.split_limbs: most turn (deg) of a skeleton path through a junction on one limb
-    limb_turn_deg: float = 45.0
+    #: segment.split_limbs: most turn (deg) of one limb through a junction (an elbow at a contact)
+    limb_turn_deg: float = 60.0
     open_frac: float = 0.004
     close_frac: float = 0.01
     min_component_frac: float = 0.001

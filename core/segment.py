@@ -19,12 +19,21 @@ Steps, each a small function:
    the person's foreground near its top, lab "up" from the calibration),
    then :func:`isolate_arm` picks the studied arm among the remaining skin
    components by the rules documented there (3D hints, previous frame
-   checked against the body midline, studied side, elongation).
+   checked against the body midline, studied side, elongation), and
+   :func:`split_limbs` cuts the chosen component into limbs where limbs
+   touch or cross (a forearm across the other arm, the arm in front of the
+   other shoulder), the same rules picking among the limbs.
+
+Shadows: the shadow test also takes light skin in front of a lighter wall for
+shadow; :func:`rescue_shadowed_skin` gives such pixels back when the
+per-session skin model accepts them and their chromaticity differs from the
+wall's (a cast shadow keeps the wall's).
 
 Known limits (measured on the phantom): a hand on or in front of the face is
 removed with the head unless the 3D stage passes its prediction (``hints``);
-a forearm crossing the other arm merges the two components; skin-coloured
-clothing or furniture inside the foreground is skin to the chroma models.
+two limbs meeting end to end (the hand on the other shoulder, an L) are one
+limb to :func:`split_limbs`; skin-coloured clothing or furniture inside the
+foreground is skin to the chroma models.
 
 Everything is numpy / OpenCV; images are BGR ``uint8 (H, W, 3)``; masks are
 ``uint8 (H, W)`` with 0 / 255.
@@ -513,7 +522,12 @@ def rescue_shadowed_skin(
     chromaticity (r, g) * 255 lies at least ``shadow_skin_min_shift`` from the
     background's at that pixel.  Colours are those of the pixel's 2 x 2 cell
     mean (what the half-resolution skin test sees; sensor noise in (r, g) is a
-    few units on single pixels).
+    few units on single pixels).  The rescued set is then opened with the
+    clean-up's opening kernel (``open_frac``): what comes back are regions of
+    shaded skin, not the one- or two-pixel rims of mixed skin and wall colour
+    along a lit limb's outline (measured on the default phantom: such rims
+    and shaded-face specks were most of the rescued pixels, and the ragged
+    outline they gave cost elbow detections).
 
     Only with the adaptive skin model, once it has been fitted: the chroma
     prior alone accepts shadows on warm surfaces (wood, beige walls).
@@ -559,6 +573,14 @@ def rescue_shadowed_skin(
     d = _rg(cell[ok]) - _rg(background.background_image().reshape(-1, 3).take(ys * W + xs, axis=0))
     far = np.einsum("ij,ij->i", d, d) >= np.float32(p.shadow_skin_min_shift) ** 2
     out[ys[far], xs[far]] = 255
+    k = p.scaled((W, H)).open_px
+    if k > 1 and far.any():
+        # a strip thinner than the clean-up's opening is a rim of mixed skin / wall pixels
+        # along a lit limb's outline, not shaded skin: only whole regions come back
+        x, y, w, h = cv2.boundingRect(out)
+        x0, y0 = max(0, x - k), max(0, y - k)
+        box = (slice(y0, min(H, y + h + k)), slice(x0, min(W, x + w + k)))
+        out[box] = cv2.morphologyEx(out[box], cv2.MORPH_OPEN, _ellipse(k))
     return out
 
 
@@ -937,9 +959,10 @@ def split_limbs(mask: NDArray, params: EngineParams | None = None) -> list[NDArr
     * with at most two limb ends there is nothing to split: ``[mask]``;
     * otherwise every skeleton path between two limb ends that turns by at most
       ``limb_turn_deg`` at each junction it passes (directions over two
-      junction radii either side) is a limb; the longest first, a path half
-      covered by an accepted limb is a duplicate; each limb end left over is a
-      limb from it to the nearest accepted one (the stem of a T);
+      junction radii either side) is a limb; the straightest first (then the
+      longest), a path half covered by an accepted limb is a duplicate (the
+      two halves of an X); each limb end left over is a limb from it to the
+      nearest accepted one (the stem of a T);
     * each limb's mask is the component less the discs (distance-transform
       radius) of the other limbs' skeleton pixels, its own discs kept, and
       only the connected part holding its skeleton.
@@ -1007,14 +1030,15 @@ def split_limbs(mask: NDArray, params: EngineParams | None = None) -> list[NDArr
             while path[-1] != limb[a]:
                 path.append(prev[path[-1]])
             path = np.array(path[::-1])
-            if _max_turn(pts[path], is_j[path], rad[path]) <= p.limb_turn_deg:
-                paths.append((float(dist[a, limb[b]]), path))
+            turn = _max_turn(pts[path], is_j[path], rad[path])
+            if turn <= p.limb_turn_deg:
+                paths.append((turn, -float(dist[a, limb[b]]), path))
     if not paths:
         return [mask]
-    paths.sort(key=lambda t: -t[0])
+    paths.sort(key=lambda t: t[:2])
     pieces: list[NDArray] = []
     covered = np.zeros(n, bool)
-    for _, path in paths:
+    for _, _, path in paths:
         if covered[path].mean() >= 0.5:
             continue
         pieces.append(path)

@@ -14,6 +14,8 @@ from limbscope.core.medial import (
     medial_line,
     resample_polyline,
     second_derivative,
+    skeleton_graph,
+    skeleton_nodes,
     smooth_polyline,
     zhang_suen,
 )
@@ -116,3 +118,23 @@ def test_contour_points_lie_on_the_mask_boundary():
     assert (m[yi, xi] > 0).all()
     er = cv2.erode(m, np.ones((3, 3), np.uint8))
     assert (er[yi, xi] == 0).all()  # every contour pixel touches the background
+
+
+def test_skeleton_nodes_by_crossing_number():
+    """A one-pixel T has three ends and its junction where the stem meets the bar; the
+    staircase of a 4-connected diagonal is a line (2 ends, no junction), although its
+    step pixels have three 8-neighbours."""
+    t = np.zeros((60, 80), np.uint8)
+    t[10, 10:71] = 1
+    t[11:50, 40] = 1
+    ends, junc = skeleton_nodes(t)
+    assert sorted(zip(*np.nonzero(ends), strict=True)) == [(10, 10), (10, 70), (49, 40)]
+    assert np.argwhere(junc).tolist() == [[10, 40]]
+    stair = np.zeros((40, 80), np.uint8)
+    cv2.line(stair, (5, 5), (70, 30), 1, 1, lineType=cv2.LINE_4)  # L-shaped steps
+    ends, junc = skeleton_nodes(stair)
+    xs, ys, g = skeleton_graph(stair)
+    assert np.count_nonzero(ends) == 2 and not junc.any()
+    assert len(xs) == np.count_nonzero(stair) and (g != g.T).nnz == 0
+    deg = np.diff(g.indptr)
+    assert deg.max() >= 3  # staircase steps: the neighbour count would call them junctions

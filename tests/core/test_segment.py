@@ -18,8 +18,10 @@ from limbscope.core.segment import (
     clean_mask,
     isolate_arm,
     remove_head,
+    rescue_shadowed_skin,
     segment_view,
     skin_mask,
+    split_limbs,
     thesis_hsv_skin,
 )
 
@@ -211,6 +213,60 @@ def test_background_subtraction_separates_a_subject_and_drops_shadows(kind):
     assert np.count_nonzero(fg[shadow > 0]) / np.count_nonzero(shadow) <= 0.05
 
 
+@pytest.mark.parametrize("kind", ["mog2", "gaussian"])
+def test_light_skin_before_a_light_wall_is_given_back_and_cast_shadows_are_not(kind):
+    """MST-1 skin (the lightest Monk orb) darkened to 60 % before a light grey wall
+    passes the shadow test; the skin model and its chromaticity shift give it back,
+    while a 70 % shadow on the same wall and on a skin-coloured (beige) patch stays out,
+    and so does a one-pixel rim of that shade along lit skin (mixed outline pixels)."""
+    rng = np.random.default_rng(5)
+    h, w = 240, 320
+    bg = np.full((h, w, 3), bgr("b4bec8"), np.uint8)  # light cool-grey wall
+    beige = np.zeros((h, w), np.uint8)
+    cv2.rectangle(beige, (200, 170), (300, 230), 255, -1)
+    bg[beige > 0] = bgr("d7bd96")  # a skin-coloured patch of wall (MST-5)
+    p = EngineParams(background=kind)
+    model = BackgroundModel(p).learn(_noisy(bg, rng) for _ in range(10))
+    frame = bg.copy()
+    lit = np.zeros((h, w), np.uint8)  # skin the wall does not hide (trains the skin model)
+    cv2.rectangle(lit, (20, 20), (80, 150), 255, -1)
+    frame[lit > 0] = bgr(MONK[0])
+    dim = np.zeros((h, w), np.uint8)  # the same skin, shaded: darker than the wall
+    cv2.rectangle(dim, (100, 20), (160, 150), 255, -1)
+    frame[dim > 0] = (np.array(bgr(MONK[0]), float) * 0.6).astype(np.uint8)
+    rim = np.zeros((h, w), np.uint8)  # a 1-px strip of the same shade along the lit skin
+    cv2.rectangle(rim, (81, 20), (81, 150), 255, -1)
+    frame[rim > 0] = frame[dim > 0][0]
+    cast = np.zeros((h, w), np.uint8)  # cast shadows on the grey wall and the beige patch
+    cv2.rectangle(cast, (20, 170), (120, 230), 255, -1)
+    cv2.rectangle(cast, (210, 180), (290, 220), 255, -1)
+    frame[cast > 0] = (frame[cast > 0] * 0.7).astype(np.uint8)
+    img = _noisy(frame, rng)
+    fg, shadow = model.foreground_and_shadow(img)
+    dim_shadow = (dim > 0) & (shadow > 0)
+    if kind == "gaussian":  # the shadow test's error (MOG2's own test keeps this skin)
+        assert np.count_nonzero(dim_shadow) > 0.5 * np.count_nonzero(dim)
+    skin = SkinModel(p)
+    assert not rescue_shadowed_skin(img, shadow, model, skin, p).any()  # no model fitted yet
+    skin_mask(img, fg, skin)  # fits the model on the lit skin
+    got = rescue_shadowed_skin(img, shadow, model, skin, p)
+    if kind == "gaussian":  # a region of shaded skin comes back whole
+        assert np.count_nonzero(got[dim_shadow]) / np.count_nonzero(dim_shadow) >= 0.9
+    assert np.count_nonzero((fg | got)[dim > 0]) / np.count_nonzero(dim) >= 0.9
+    rim_shadow = (rim > 0) & (shadow > 0)
+    if kind == "gaussian":
+        assert np.count_nonzero(rim_shadow) > 0.5 * np.count_nonzero(rim)
+    assert np.count_nonzero(got[rim > 0]) <= 0.05 * np.count_nonzero(rim)  # a rim does not
+    assert np.count_nonzero(got[cast > 0]) <= 0.01 * np.count_nonzero(cast)
+    assert not (got & ~shadow).any()
+    off = rescue_shadowed_skin(img, shadow, model, skin, p.with_(skin_filter="chroma"))
+    assert not off.any()  # only the per-session model is specific enough
+    skin = SkinModel(p)
+    segment_view(img, model, skin, p)
+    seg = segment_view(img, model, skin, p)  # a fitted model: the dim skin is foreground
+    assert np.count_nonzero(seg.foreground[dim > 0]) / np.count_nonzero(dim) >= 0.9
+
+
 def test_background_model_errors():
     with pytest.raises(ValueError, match="none given"):
         BackgroundModel().learn([])
@@ -339,3 +395,68 @@ def test_previous_frame_is_dropped_when_it_holds_the_other_arm():
     assert rule == "previous frame" and out[250, 60] > 0  # plain tracking follows the other arm
     out, rule = isolate_arm(m, previous=other, side_dir=side, midline_px=mid)
     assert rule == "studied side" and out[250, 260] > 0 and out[250, 60] == 0
+
+
+# ---------------------------------------------------------------------------- limb split
+def _limb(shape, pts, width):
+    m = np.zeros(shape, np.uint8)
+    cv2.polylines(m, [np.array(pts, np.int32).reshape(-1, 1, 2)], False, 255, width)
+    return m
+
+
+def test_split_limbs_keeps_the_limb_that_runs_straight_through_a_t():
+    """A forearm across the other arm: the bar runs straight through the junction, the
+    stem (the other arm) leaves it at a right angle and becomes a limb of its own."""
+    bar = _limb((300, 400), [(40, 100), (360, 100)], 30)
+    stem = _limb((300, 400), [(220, 100), (230, 280)], 26)
+    pieces = split_limbs(bar | stem, EngineParams())
+    assert len(pieces) == 2
+    b = max(pieces, key=lambda m: np.count_nonzero(m[:, 40:80]))
+    st = [m for m in pieces if m is not b][0]
+    assert (b[bar > 0] > 0).mean() >= 0.97
+    assert np.count_nonzero(b[130:, :]) == 0  # nothing of the stem beyond the bar
+    assert (st[150:, :][stem[150:, :] > 0] > 0).mean() >= 0.97 and not st[:, :150].any()
+
+
+def test_split_limbs_separates_two_crossing_limbs():
+    a = _limb((300, 400), [(40, 60), (360, 240)], 26)
+    b = _limb((300, 400), [(40, 240), (360, 60)], 26)
+    pieces = split_limbs(a | b, EngineParams())
+    assert len(pieces) == 2
+    for m in (a, b):
+        mine = [q for q in pieces if (q[m > 0] > 0).mean() >= 0.95]
+        assert len(mine) == 1
+        other = b if m is a else a
+        far = cv2.subtract(other, cv2.dilate(m, np.ones((41, 41), np.uint8)))
+        assert np.count_nonzero(mine[0][far > 0]) == 0  # the other limb away from the crossing
+
+
+@pytest.mark.parametrize("flexion", [30, 90, 150])
+def test_split_limbs_leaves_one_bent_arm_with_a_hand_whole(flexion):
+    t = np.radians(flexion)
+    elbow = np.array([200.0, 150.0])
+    wrist = elbow + 130 * np.array([np.cos(t), np.sin(t)])
+    m = _limb((400, 500), [(40, 150), tuple(elbow.astype(int)), tuple(wrist.astype(int))], 28)
+    hand = wrist + 30 * np.array([np.cos(t), np.sin(t)])
+    cv2.ellipse(m, tuple(hand.astype(int)), (34, 22), float(flexion), 0, 360, 255, -1)
+    thumb = wrist + 25 * np.array([np.cos(t - 1.2), np.sin(t - 1.2)])
+    cv2.line(m, tuple(wrist.astype(int)), tuple(thumb.astype(int)), 255, 12)
+    pieces = split_limbs(m, EngineParams())
+    assert len(pieces) == 1 and pieces[0] is m
+
+
+def test_isolate_arm_splits_the_studied_arm_off_the_other_arm():
+    """Side view: the studied arm (shoulder on the studied side, image left) reaches across
+    the other shoulder, whose hanging arm joins it in one component."""
+    studied = _limb((400, 400), [(60, 120), (180, 110), (340, 125)], 28)
+    other = _limb((400, 400), [(200, 118), (215, 360)], 26)
+    m = studied | other
+    out, rule = isolate_arm(m, side_dir=np.array([-1.0, 0.0]))
+    assert rule == "single component" and np.array_equal(out > 0, m > 0)
+    out, rule = isolate_arm(m, side_dir=np.array([-1.0, 0.0]), params=EngineParams())
+    assert rule.startswith("single component; limb") and rule.endswith("studied side")
+    assert (out[studied > 0] > 0).mean() >= 0.97 and np.count_nonzero(out[170:, :]) == 0
+    out, rule = isolate_arm(m, hints_px=np.array([[210.0, 340.0]]), params=EngineParams())
+    assert rule.endswith("hints") and out[340, 212] > 0 and out[120, 60] == 0
+    out, rule = isolate_arm(m, previous=other, params=EngineParams())
+    assert rule.endswith("previous frame") and out[340, 212] > 0
