@@ -40,7 +40,8 @@ import numpy as np
 from limbscope.core.anatomy import JOINTS, JointEllipse
 from limbscope.core.axes import Axis3D, closest_point_between, segment_axis, split_medial
 from limbscope.core.camera import Rig, triangulate
-from limbscope.core.joints2d import ViewObservation, ray_contour_hits
+from limbscope.core.hand import palm_axis, with_palm_axis
+from limbscope.core.joints2d import ViewObservation, contour_points_at
 from limbscope.core.reconstruct import (
     JointReconstruction,
     original_ellipse_known_shape,
@@ -94,51 +95,17 @@ GATE_MEMORY = 31
 #: intersection places the elbow; below it the axes are too nearly parallel.
 MIN_BEND_DEG = 15.0
 #: Smallest bend at which ``upper x fore`` gives the hinge axis: their
-#: direction errors grow as 1 / sin(bend) in the cross product.
-HINGE_MIN_BEND_DEG = 30.0
+#: direction errors grow as 1 / sin(bend) in the cross product.  Measured on the
+#: default phantom's motion session against the true hinge: at 15-30 degrees of
+#: bend the axes' hinge is off by 4.8 degrees (mean), the fitted elbow section's
+#: own major axis by 10.7; below 15 the section's axis is better (6.8 vs 8.5).
+HINGE_MIN_BEND_DEG = 15.0
 #: Bent-arm frames whose segment lengths must be known before straight-arm
 #: elbows are placed at those lengths instead of the 2D length ratio.
 BENT_LENGTHS_MIN = 5
 #: The axes' intersection may move the elbow at most this far (metres, about
 #: the elbow's diameter) from its silhouette estimate.
 MAX_ELBOW_SHIFT_M = 0.08
-
-
-def contour_points_at(obs: ViewObservation, x: NDArray, max_offset_px: float) -> NDArray | None:
-    """The limb's two contour points across the medial line at image point ``x``.
-
-    Parameters
-    ----------
-    obs : ViewObservation
-        Needs its ``medial`` polyline and ``contour``.
-    x : (2,) array
-        A predicted joint location in this view (distorted pixels).
-    max_offset_px : float
-        The prediction must lie within this distance of the medial line.
-
-    Returns
-    -------
-    (2, 2) array or None
-        The crossings of the perpendicular to the medial line with the contour.
-    """
-    med, con = obs.medial, obs.contour
-    if med.shape[0] < 5 or con.shape[0] < 8 or not np.all(np.isfinite(x)):
-        return None
-    dist = np.linalg.norm(med - x, axis=1)
-    i = int(np.argmin(dist))
-    if dist[i] > max_offset_px or i in (0, med.shape[0] - 1):
-        return None
-    h = max(2, med.shape[0] // 40)
-    t = med[min(i + h, med.shape[0] - 1)] - med[max(i - h, 0)]
-    norm = np.linalg.norm(t)
-    if norm == 0:
-        return None
-    t /= norm
-    normal = np.array([-t[1], t[0]])
-    hit_pos, hit_neg = ray_contour_hits(con, med[i], normal)
-    if hit_pos is None or hit_neg is None:
-        return None
-    return np.array([hit_pos, hit_neg])
 
 
 def _circle_point(S: NDArray, W: NDArray, lu: float, lf: float, near: NDArray) -> NDArray:
@@ -202,6 +169,21 @@ def _plane_normal(
     d = ends[0] - ends[1]
     n = np.linalg.norm(d)
     return d / n if n > 0 else None
+
+
+def _mean_axis(e: JointEllipse, window: list[JointEllipse]) -> NDArray:
+    """The window's mean major axis (axes are lines) in ``e``'s plane.
+
+    The principal eigenvector of the summed outer products ``m m^T`` of the
+    axes projected onto ``e``'s plane; ``e.major`` when they cancel out.
+    """
+    n = e.normal
+    proj = np.array([w.major - (w.major @ n) * n for w in window])
+    vals, vecs = np.linalg.eigh(proj.T @ proj)
+    if vals[-1] - vals[-2] < 1e-9:
+        return e.major
+    m = vecs[:, -1] - (vecs[:, -1] @ n) * n
+    return m / np.linalg.norm(m)
 
 
 def _points_changed(a: Mapping[str, Mapping[str, NDArray | None]],
@@ -335,8 +317,21 @@ class FrameFusion:
             ellipses = {j: _plausible(e) for j, e in rec.ellipses.items()}
         else:
             ellipses = self._consistent(frame, observations, points)
+            ellipses = self._palm_roll(observations, ellipses)
         self._update_state(frame, ellipses)
         return ellipses
+
+    def _palm_roll(
+        self, observations: Mapping[str, ViewObservation], ellipses: dict[str, JointEllipse | None]
+    ) -> dict[str, JointEllipse | None]:
+        """The wrist turned to the forearm's roll axis measured across the palm (core.hand)."""
+        elbow, wrist = ellipses.get("elbow"), ellipses.get("wrist")
+        if elbow is None or wrist is None:
+            return ellipses
+        found = palm_axis(self.rig, observations, elbow.centre, wrist)
+        if found is None:
+            return ellipses
+        return {**ellipses, "wrist": with_palm_axis(wrist, found[0])}
 
     def _run(self, points: dict, method: str = "multi", passes: int = 2) -> JointReconstruction:
         # The thesis gates against the last accepted ellipse inside the 3D stage;
@@ -881,5 +876,6 @@ class FrameFusion:
                 ellipses[j] = e
                 continue
             c = np.mean([w.centre for w in window], axis=0)
-            ellipses[j] = JointEllipse(centre=c, normal=e.normal, major=e.major, a=e.a, b=e.b)
+            ellipses[j] = JointEllipse(centre=c, normal=e.normal, major=_mean_axis(e, window),
+                                       a=e.a, b=e.b)
         return frame_result(mid.frame, mid.time_s, ellipses, self.side)
