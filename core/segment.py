@@ -968,7 +968,12 @@ def split_limbs(mask: NDArray, params: EngineParams | None = None) -> list[NDArr
       only the connected part holding its skeleton.
 
     When no path passes its junctions straight (three limbs meeting in a Y),
-    the component is returned whole.
+    the component is returned whole.  Limits: two limbs meeting end to end
+    (a hand on the other shoulder, an L) stay one limb; a limb end whose
+    branch is shorter than ``limb_branch_radii`` junction radii (a shoulder
+    end next to a wide blob) is not a limb end, so a face joined at the
+    shoulder is not cut off (measured on the phantom, default motion, 2 of
+    250 frames).
 
     Parameters
     ----------
