@@ -1,9 +1,12 @@
-"""The review workstation window (PySide6 + VTK's Qt widget; the optional ``gui`` extra).
+"""The review workstation window (PySide6 + VTK; the optional ``gui`` extra).
 
 Layout, as in ``viz.screenshot.WindowLayout``: the interactive 3D scene top
 left, the camera views with overlays top right, the six angle plots
 (click to jump) and the readout of angles and bone lengths along the bottom,
 and a timeline bar (play/pause, step, slider, jump-to-frame) under it all.
+The 3D scene renders off screen into an image the window paints
+(``_SceneView``): at half size while frames change or the mouse turns the
+view, in full as soon as they stop.
 
 Keys: Left/Right step one frame (with Shift ten), Space plays/pauses,
 Home/End go to the first/last frame, Ctrl+O opens a session, Ctrl+S saves a
@@ -18,7 +21,8 @@ import os
 import sys
 import threading
 import time
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import CancelledError, Future, ThreadPoolExecutor
+from concurrent.futures import TimeoutError as FutureTimeout
 from pathlib import Path
 from typing import Any
 
@@ -221,8 +225,9 @@ class _SceneView(QtWidgets.QWidget):
     shows it enlarged; when no other frame follows within ``IDLE_MS`` the
     view is rendered again at full size, so what stays on screen is the full
     image.  Mouse buttons and the wheel drive a VTK interactor (trackball
-    camera by default, ``interactor.SetInteractorStyle``); keys are left to
-    the window.
+    camera by default, ``interactor.SetInteractorStyle``), previewed the same
+    way while a button is held or the wheel turns; keys are left to the
+    window.
     """
 
     PREVIEW_SCALE = 0.5
@@ -246,6 +251,10 @@ class _SceneView(QtWidgets.QWidget):
         self.interactor.SetRenderWindow(rw)
         self.interactor.SetInteractorStyle(vtkInteractorStyleTrackballCamera())
         self.interactor.Enable()  # (Initialize would also render an empty window)
+        # the interactor's renders (camera moved by the mouse) come here: previews while a
+        # button is held or the wheel turns, the full image when the button is released
+        self.interactor.EnableRenderOff()
+        self.interactor.AddObserver("RenderEvent", self._on_interactor_render)
         self._pixels = vtkUnsignedCharArray()
         self._buf: NDArray | None = None  # BGRA, what ``_qimg`` shows
         self._qimg: QtGui.QImage | None = None
@@ -262,6 +271,7 @@ class _SceneView(QtWidgets.QWidget):
         self._button = QtCore.Qt.MouseButton.NoButton
         self._wheel = 0
         self._dirty = False  # resized since the last render
+        self._wheeling = False  # a wheel event is being handled
 
     # ---------------------------------------------------------------- render
     def _pixel_ratio(self) -> float:
@@ -295,6 +305,9 @@ class _SceneView(QtWidgets.QWidget):
                 r.SetViewport(*vp)
             rw.SetDPI(self._dpi)
         self._idle.start()  # the full image once the frames stop changing
+
+    def _on_interactor_render(self, *_: object) -> None:
+        self.render(preview=self._button != QtCore.Qt.MouseButton.NoButton or self._wheeling)
 
     def _on_rendered(self, *_: object) -> None:
         """After every VTK render (ours or the interactor's): read the image and repaint."""
@@ -386,6 +399,8 @@ class _SceneView(QtWidgets.QWidget):
         self._event_info(ev)
         self._button = QtCore.Qt.MouseButton.NoButton
         getattr(self.interactor, names[1])()
+        if self.preview_shown:  # the camera moved: the last image in full
+            self.render()
 
     def mouseMoveEvent(self, ev: QtGui.QMouseEvent) -> None:  # noqa: N802 (Qt API)
         self._event_info(ev)
@@ -394,13 +409,17 @@ class _SceneView(QtWidgets.QWidget):
     def wheelEvent(self, ev: QtGui.QWheelEvent) -> None:  # noqa: N802 (Qt API)
         self._wheel += ev.angleDelta().y()
         self._event_info(ev)
-        while abs(self._wheel) >= 120:  # one VTK wheel step per notch
-            if self._wheel > 0:
-                self.interactor.MouseWheelForwardEvent()
-                self._wheel -= 120
-            else:
-                self.interactor.MouseWheelBackwardEvent()
-                self._wheel += 120
+        self._wheeling = True  # previews; the full image once the wheel rests (idle timer)
+        try:
+            while abs(self._wheel) >= 120:  # one VTK wheel step per notch
+                if self._wheel > 0:
+                    self.interactor.MouseWheelForwardEvent()
+                    self._wheel -= 120
+                else:
+                    self.interactor.MouseWheelBackwardEvent()
+                    self._wheel += 120
+        finally:
+            self._wheeling = False
 
     def close_view(self) -> None:
         """Release the render window (the window is closing)."""
@@ -523,6 +542,7 @@ class Workstation(QtWidgets.QMainWindow):
         self._decode_failed.connect(self._on_decode_failed)
         self.last_update_s = 0.0
         self._first_row = True  # the next frame shown is its session's first (drawn in full)
+        self._width_ready: Future = Future()
         self._prefetch = prefetch
         self._thread: threading.Thread | None = None
         self._prefetched = threading.Event()
@@ -669,7 +689,9 @@ class Workstation(QtWidgets.QMainWindow):
         )
         self.frames = None
         self._prefetched.clear()
-        self._pool.submit(self._open_frames, self._generation, model)
+        self._width_ready.cancel()  # (an old session's opener stops waiting)
+        self._width_ready = Future()  # the camera views' width, once the window is laid out
+        self._pool.submit(self._open_frames, self._generation, model, self._width_ready)
         for lab in self.camera_labels.values():
             lab.deleteLater()
         self.camera_labels = {}
@@ -691,8 +713,14 @@ class Workstation(QtWidgets.QMainWindow):
         self._timer.setInterval(max(10, int(1000 / fps)))
         QtCore.QTimer.singleShot(0, lambda: self._on_row(model.row))
 
-    def _open_frames(self, generation: int, model: ReviewModel) -> None:
-        """Worker thread: open the session's videos (sync plan, readers) for ``set_model``."""
+    def _open_frames(self, generation: int, model: ReviewModel, width_ready: Future) -> None:
+        """Worker thread: open the session's videos (sync plan, readers) for ``set_model``.
+
+        Then, once the window says how wide its camera views are (``_on_row``
+        sets ``width_ready`` before the first 3D render), it decodes the frame
+        shown first, while the GUI thread renders the 3D view: at launch the
+        two no longer wait for each other.
+        """
         try:
             model.warm_videos()  # counts the streams in parallel, unless open_review began it
             model.wait_videos()
@@ -701,6 +729,17 @@ class Workstation(QtWidgets.QMainWindow):
             log.error("opening the camera videos failed: %s", exc)
             self._decode_failed.emit(-1, f"cannot open the camera videos: {exc}")
             return
+        try:
+            width = width_ready.result(timeout=10)
+        except (CancelledError, FutureTimeout):  # closed or another session: views decode later
+            width = False
+        if width is not False and generation == self._generation:
+            frames.set_max_width(width)
+            k = model.frame
+            try:
+                frames.load(k)
+            except Exception as exc:  # _decode tries again and reports it in the window
+                log.error("decoding frame %d failed: %s", k, exc)
         self._frames_opened.emit(generation, frames)
 
     def _on_frames_opened(self, generation: int, frames: FrameSource) -> None:
@@ -742,6 +781,8 @@ class Workstation(QtWidgets.QMainWindow):
     def _on_row(self, row: int) -> None:
         t0 = time.perf_counter()
         m = self.model
+        if not self._width_ready.done():  # laid out by now: the video opener may decode
+            self._width_ready.set_result(self._view_width())
         g = self.scene.set_frame(row)
         views = self._start_views(row, g)  # drawn while the 3D view renders
         # a preview while frames change (the full-size image follows when they stop); a
@@ -1041,6 +1082,7 @@ class Workstation(QtWidgets.QMainWindow):
         self._timer.stop()
         self._relayout.stop()
         self._generation += 1
+        self._width_ready.cancel()
         self._pool.shutdown(wait=True, cancel_futures=True)
         self._draw_pool.shutdown(wait=True)
         self._stop_prefetch()

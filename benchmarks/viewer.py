@@ -17,6 +17,9 @@ does not depend on where the numbers came from; which one is printed).
 The window needs a display: without ``DISPLAY`` the script re-runs itself
 under ``xvfb-run``.  Launch time is measured in a fresh child process from
 its start (Python start-up and imports included) to the first frame painted.
+A frame change is timed until the window has painted it; while frames change
+the 3D view is a half-size preview (``_SceneView``), so the time until its
+full-size image follows the last change is printed as well.
 """
 
 from __future__ import annotations
@@ -250,8 +253,8 @@ def main() -> int:
         "more changes)"
     )
     print(
-        f"  ... window and 3D scene built at {r['scene']:.2f} s, videos counted and opened at "
-        f"{r['videos']:.2f} s (worker threads, from {r['open']:.2f} s)"
+        f"  ... window and 3D scene built at {r['scene']:.2f} s, videos counted and opened and "
+        f"the first frame decoded at {r['videos']:.2f} s (worker threads, from {r['open']:.2f} s)"
     )
     print(
         f"CPU time to first frame     : {r['cpu_first']:.2f} s of this process, "

@@ -307,14 +307,19 @@ def test_workstation_window_under_xvfb(qtbot, session, tmp_path, monkeypatch):
 
         left = QtCore.Qt.MouseButton.LeftButton
         mouse(QtCore.QEvent.Type.MouseButtonPress, c, left)
+        previews, renders = view.previews, view.renders
         for dx in range(10, 110, 10):
             mouse(QtCore.QEvent.Type.MouseMove, c + QtCore.QPointF(dx, 0), left)
+        # while the button is held each move shows a reduced-size render ...
+        assert view.previews >= previews + 10 and view.preview_shown
         mouse(
             QtCore.QEvent.Type.MouseButtonRelease,
             c + QtCore.QPointF(100, 0),
             QtCore.Qt.MouseButton.NoButton,
         )
         assert np.linalg.norm(np.array(cam.GetPosition()) - before) > 1e-3
+        # ... and the release the full image
+        assert view.renders > renders and not view.preview_shown
         for key in (QtCore.Qt.Key.Key_W, QtCore.Qt.Key.Key_Q):  # (E is the engine-2D shortcut)
             qtbot.keyClick(view, key)
         assert win.isVisible() and win.scene.bones["humerus"].GetProperty().GetRepresentation() == 2
@@ -409,6 +414,22 @@ def test_view_without_gui_extra_names_the_install(session, monkeypatch, capsys):
     assert "pip install 'limbscope[gui]'" in capsys.readouterr().err
 
 
+def _shown_window(qtbot, session):
+    """(QApplication, review model, workstation) on ``session``, shown at the screen's top left."""
+    from limbscope.app.review_model import open_review
+    from limbscope.app.workstation import Workstation
+    from PySide6 import QtWidgets
+
+    model = open_review(session, warm_videos=True)
+    win = Workstation(model, prefetch=False)
+    qtbot.addWidget(win)
+    win.resize(760, 540)  # inside the Xvfb screen (pytest-xvfb: 800 x 600)
+    win.move(0, 0)
+    win.show()
+    qtbot.waitExposed(win)
+    return QtWidgets.QApplication.instance(), model, win
+
+
 def _screen_pixels(app, widget) -> np.ndarray:
     """What the X server shows of ``widget`` (RGB), not a fresh paint of it like ``grab``."""
     from PySide6 import QtGui
@@ -425,18 +446,7 @@ def _screen_pixels(app, widget) -> np.ndarray:
 @pytest.mark.skipif(GUI_SKIP is not None, reason=GUI_SKIP or "")
 def test_workstation_partial_repaints_leave_no_trails(qtbot, session):
     """Plots repaint only around the cursor: after many steps the screen equals a full paint."""
-    from limbscope.app.review_model import open_review
-    from limbscope.app.workstation import Workstation
-    from PySide6 import QtWidgets
-
-    app = QtWidgets.QApplication.instance()
-    model = open_review(session, warm_videos=True)
-    win = Workstation(model, prefetch=False)
-    qtbot.addWidget(win)
-    win.resize(760, 540)  # inside the Xvfb screen (pytest-xvfb: 800 x 600)
-    win.move(0, 0)
-    win.show()
-    qtbot.waitExposed(win)
+    app, model, win = _shown_window(qtbot, session)
     try:
         qtbot.waitUntil(lambda: win.views_shown >= 1, timeout=10000)
         for row in [*range(1, N_FRAMES), 3, N_FRAMES - 1, 0, 7]:
@@ -510,19 +520,8 @@ def test_workstation_imports_neither_pyvista_nor_matplotlib():
 @pytest.mark.gui
 @pytest.mark.skipif(GUI_SKIP is not None, reason=GUI_SKIP or "")
 def test_3d_view_previews_while_frames_change_then_shows_full_image(qtbot, session):
-    """Stepping shows a reduced-size 3D render at once; when it stops, the full render replaces it."""
-    from limbscope.app.review_model import open_review
-    from limbscope.app.workstation import Workstation
-    from PySide6 import QtWidgets
-
-    app = QtWidgets.QApplication.instance()
-    model = open_review(session, warm_videos=True)
-    win = Workstation(model, prefetch=False)
-    qtbot.addWidget(win)
-    win.resize(760, 540)  # inside the Xvfb screen (pytest-xvfb: 800 x 600)
-    win.move(0, 0)
-    win.show()
-    qtbot.waitExposed(win)
+    """Stepping shows a reduced-size 3D render at once; when it stops, the full render follows."""
+    app, model, win = _shown_window(qtbot, session)
     view = win.view3d
     try:
         qtbot.waitUntil(lambda: win.frames_shown >= 1, timeout=10000)
