@@ -26,13 +26,6 @@ was not found in two views.
   from those *measured* contour points like any other, so the prediction only
   chooses where along the limb the cross-section is taken; its centre, plane
   and axes still come from the images;
-* views check each 3D centre (:meth:`FrameFusion._contradictions`) but abstain
-  where they cannot see it: outside the image, or inside the head-and-neck
-  band their segmentation removed (``ViewObservation.blanked``), where the arm
-  goes on unseen (a forearm raised past the head);
-* the shoulder and wrist are put on their limb's 3D axis, unless the axis
-  misses the joint's section and the views side with the measured centre
-  (:meth:`FrameFusion._onto_axis`);
 * an optional gap-aware temporal filter of the joint centres (``smooth``).
 """
 
@@ -46,7 +39,7 @@ from collections.abc import Mapping
 import numpy as np
 from limbscope.core.anatomy import JOINTS, JointEllipse
 from limbscope.core.axes import Axis3D, closest_point_between, segment_axis, split_medial
-from limbscope.core.camera import Camera, Rig, triangulate
+from limbscope.core.camera import Rig, triangulate
 from limbscope.core.hand import palm_axis, with_palm_axis
 from limbscope.core.joints2d import ViewObservation, contour_points_at
 from limbscope.core.reconstruct import (
@@ -202,14 +195,6 @@ def _points_changed(a: Mapping[str, Mapping[str, NDArray | None]],
             if (p is None) != (q is None) or (p is not None and not np.array_equal(p, q)):
                 return True
     return False
-
-
-def _in_convex(poly: NDArray, x: NDArray) -> bool:
-    """Whether ``x`` lies inside (or on) the convex polygon ``poly`` (either winding)."""
-    e = np.roll(poly, -1, axis=0) - poly
-    r = x - poly
-    cross = e[:, 0] * r[:, 1] - e[:, 1] * r[:, 0]
-    return bool(np.all(cross >= 0) or np.all(cross <= 0))
 
 
 def _plausible(e: JointEllipse | None) -> JointEllipse | None:
@@ -431,23 +416,13 @@ class FrameFusion:
     def _off_silhouette(
         self, observations: Mapping[str, ViewObservation], centres: Mapping[str, NDArray | None]
     ) -> set[str]:
-        """Joints whose 3D centre projects off the arm in some view (:meth:`_contradictions`)."""
-        return {
-            j for j, c in centres.items() if c is not None and self._contradictions(observations, c)
-        }
-
-    def _contradictions(self, observations: Mapping[str, ViewObservation], c: NDArray) -> int:
-        """How many views say that a joint centre ``c`` is off the arm.
+        """Joints whose 3D centre projects off the arm in some view.
 
         Two views can always be triangulated, right or wrong; every other view
         that sees the arm checks the result: the centre must project within
         :data:`SILHOUETTE_MARGIN` limb half-widths of that view's medial line.
-        A view abstains where it cannot see: a centre projecting outside its
-        image or into the region its segmentation blanked
-        (``ViewObservation.blanked``, the removed head-and-neck band) is
-        neither confirmed nor contradicted.
         """
-        n = 0
+        bad: set[str] = set()
         for cam in self.rig:
             obs = observations.get(cam.name)
             if obs is None or obs.medial.shape[0] < 2:
@@ -456,30 +431,24 @@ class FrameFusion:
             if not widths:
                 continue
             limit = SILHOUETTE_MARGIN * float(np.median(widths)) + self.outlier_px
-            x = cam.project(np.asarray(c)[None, :])[0]
-            if not np.all(np.isfinite(x)) or self._unseen(cam, obs, x):
-                continue
             seg_a, seg_b = obs.medial[:-1], obs.medial[1:]
-            d = seg_b - seg_a
-            t = np.clip(
-                np.einsum("ij,ij->i", x - seg_a, d)
-                / np.maximum(np.einsum("ij,ij->i", d, d), 1e-12),
-                0.0,
-                1.0,
-            )
-            dist = float(np.min(np.linalg.norm(seg_a + t[:, None] * d - x, axis=1)))
-            if dist > limit:
-                n += 1
-        return n
-
-    @staticmethod
-    def _unseen(cam: Camera, obs: ViewObservation, x: NDArray) -> bool:
-        """Whether image point ``x`` is where view ``obs`` cannot see the arm."""
-        w, h = cam.image_size
-        if not (0.0 <= x[0] <= w - 1 and 0.0 <= x[1] <= h - 1):
-            return True
-        blanked = getattr(obs, "blanked", None)
-        return blanked is not None and _in_convex(blanked, x)
+            for j, c in centres.items():
+                if c is None or j in bad:
+                    continue
+                x = cam.project(np.asarray(c)[None, :])[0]
+                if not np.all(np.isfinite(x)):
+                    continue
+                d = seg_b - seg_a
+                t = np.clip(
+                    np.einsum("ij,ij->i", x - seg_a, d)
+                    / np.maximum(np.einsum("ij,ij->i", d, d), 1e-12),
+                    0.0,
+                    1.0,
+                )
+                dist = float(np.min(np.linalg.norm(seg_a + t[:, None] * d - x, axis=1)))
+                if dist > limit:
+                    bad.add(j)
+        return bad
 
     def _learn_shapes(
         self, rec: JointReconstruction, ellipses: Mapping[str, JointEllipse | None]
@@ -765,8 +734,8 @@ class FrameFusion:
         self._bent_now = bool(bent)
         if not bent:
             e_new = 0.5 * (upper.project(E.centre) + fore.project(E.centre))
-        s_new = None if S is None else self._onto_axis(observations, upper, S, tie_keeps=True)
-        w_new = None if W is None else self._onto_axis(observations, fore, W)
+        s_new = None if S is None else upper.project(S.centre)
+        w_new = None if W is None else fore.project(W.centre)
         hinge = (
             _unit(np.cross(upper.direction, fore.direction)) if bend >= HINGE_MIN_BEND_DEG else None
         )
@@ -778,40 +747,6 @@ class FrameFusion:
         normal_e = (s_new - w_new) if (S is not None and W is not None) else E.normal
         out["elbow"] = _moved(E, e_new, normal_e, major=hinge)
         return out
-
-    def _onto_axis(
-        self,
-        observations: Mapping[str, ViewObservation],
-        axis: Axis3D,
-        e: JointEllipse,
-        tie_keeps: bool = False,
-    ) -> NDArray:
-        """``e``'s centre moved onto its limb ``axis`` -- unless the views disagree.
-
-        The limb axis passes through every cross-section of the limb.  When it
-        misses this joint's section (farther from the measured centre than the
-        section's semi-major axis ``e.a``), either the centre or the axis is
-        wrong (a view's medial line can follow a blob such as a merged head);
-        the views decide: the measured centre is kept when fewer views
-        contradict it (:meth:`_contradictions`) than the moved one, and with
-        ``tie_keeps`` also on a tie.  The shoulder keeps ties: its centre is
-        triangulated from the views' own contour points while the proximal
-        upper-arm medial line is where silhouettes merge with head and torso
-        (phantom held tables: with the blanked-band abstention of
-        :meth:`_unseen`, a shoulder moved 10 cm off the truth was accepted at
-        yaw 60 without it; pitch rows improved by up to 1.7 degrees with it).
-        The wrist does not: its 2D points come from the hand's convexity
-        defects, the forearm axis is the better measurement (keeping ties
-        there accepted wrists 15 cm off in the roll table).
-        """
-        p = axis.project(e.centre)
-        if np.linalg.norm(p - e.centre) <= e.a:
-            return p
-        kept = self._contradictions(observations, e.centre)
-        moved = self._contradictions(observations, p)
-        if kept < moved or (tie_keeps and kept == moved):
-            return np.asarray(e.centre, float)
-        return p
 
     def _segment_lengths(self) -> tuple[float | None, float | None]:
         """Running upper-arm and forearm lengths (centre to centre, metres).

@@ -88,7 +88,6 @@ __all__ = [
     "ViewState",
     "ViewTracker",
     "contour_points_at",
-    "head_band",
     "locate_joints",
     "ray_contour_hits",
 ]
@@ -122,10 +121,6 @@ class ViewObservation:
         The arm silhouette, for the viewer's overlays.
     isolation : str
         Which arm-isolation rule chose the silhouette.
-    blanked : (4, 2) float64 | None
-        The image region the segmentation removed from the skin (the
-        head-and-neck band of :func:`~limbscope.core.segment.remove_head`) as
-        a convex quadrilateral, or None.  The arm may continue unseen there.
     """
 
     camera: str
@@ -140,7 +135,6 @@ class ViewObservation:
     source: dict[str, str] = field(default_factory=dict)
     mask: NDArray | None = None
     isolation: str = ""
-    blanked: NDArray | None = None
 
     def found(self, joint: str) -> bool:
         """True when ``joint`` has its two contour points."""
@@ -366,33 +360,6 @@ def _orient(
         fr.D = fr.D[::-1].copy()
         fr.c_near = len(fr.med.points) - 1 - fr.c_near
         fr.c_side = -fr.c_side
-
-
-def head_band(
-    head: tuple[NDArray, float] | None, up_dir: NDArray | None, params: EngineParams
-) -> NDArray | None:
-    """The head-and-neck band :func:`~limbscope.core.segment.remove_head` removes, as a polygon.
-
-    From the head ``(centre, radius)`` it returned: ``neck_length_scale``
-    radii below the centre to 4 radii above it along ``up_dir`` (image up
-    when None), ``head_half_width_scale`` radii either side (the same
-    construction as ``remove_head``'s band).
-
-    Returns
-    -------
-    (4, 2) float64 corners in image pixels, or None without a head.
-    """
-    if head is None:
-        return None
-    c, r = np.asarray(head[0], float), float(head[1])
-    up = np.array([0.0, -1.0]) if up_dir is None else _unit(np.asarray(up_dir, float))
-    across = np.array([-up[1], up[0]])
-    lo_u, hi_u = c @ up - params.neck_length_scale * r, c @ up + 4.0 * r
-    lo_a = c @ across - params.head_half_width_scale * r
-    hi_a = c @ across + params.head_half_width_scale * r
-    return np.array(
-        [u * up + a * across for u, a in ((lo_u, lo_a), (lo_u, hi_a), (hi_u, hi_a), (hi_u, lo_a))]
-    )
 
 
 def _on_border(q: NDArray, size: tuple[int, int], margin: float = 2.0) -> bool:
@@ -970,12 +937,7 @@ class ViewTracker:
         )
         self.last_segmentation = seg
         head = None if seg.head is None else seg.head[0]
-        blanked = None
-        if self.params.method != "thesis":
-            blanked = head_band(seg.head, self.up_dir, self.params)
-        return self.observe(
-            frame, seg.arm, predicted, isolation=seg.rule, head_px=head, blanked=blanked
-        )
+        return self.observe(frame, seg.arm, predicted, isolation=seg.rule, head_px=head)
 
     def observe(
         self,
@@ -984,13 +946,8 @@ class ViewTracker:
         predicted: dict[str, Iterable[float]] | None = None,
         isolation: str = "",
         head_px: NDArray | None = None,
-        blanked: NDArray | None = None,
     ) -> ViewObservation:
-        """Locate the joints in a given arm silhouette and update this view's state.
-
-        ``blanked``: the region the segmentation removed (:func:`head_band`), carried
-        into the observation for the 3D stage.
-        """
+        """Locate the joints in a given arm silhouette and update this view's state."""
         res, med, contour, fr = _locate(mask, self.params, self.state, predicted, head_px)
         area = cv2.countNonZero(mask) if mask.dtype == np.uint8 else int(np.count_nonzero(mask))
         if med.length > 0:
@@ -1010,7 +967,6 @@ class ViewTracker:
             source=res.source,
             mask=mask if self.keep_mask else None,
             isolation=isolation,
-            blanked=blanked,
         )
 
     def _empty(self, frame: int, why: str) -> ViewObservation:

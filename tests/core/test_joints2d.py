@@ -256,36 +256,3 @@ def test_phantom_views_find_the_joints_near_the_truth(phantom_session):
     for j, (min_found, max_median) in bounds.items():
         assert np.mean(found[j]) >= min_found, (j, np.mean(found[j]))
         assert np.median(err[j]) <= max_median, (j, np.median(err[j]))
-
-
-@pytest.mark.parametrize("tilt", [0.0, 0.3])
-def test_head_band_is_the_region_remove_head_blanks(tilt):
-    """``head_band`` rebuilds the band ``segment.remove_head`` removes: every removed
-    pixel lies inside it and every skin pixel clearly inside it is removed."""
-    from limbscope.core.joints2d import head_band
-    from limbscope.core.segment import remove_head
-
-    up = np.array([math.sin(tilt), -math.cos(tilt)])
-    across = np.array([-up[1], up[0]])
-    c = np.array([320.0, 240.0])
-    skin = np.zeros((480, 640), np.uint8)
-    fg = np.zeros_like(skin)
-    cv2.circle(skin, tuple(int(v) for v in c), 40, 255, -1)
-    corners = ((-1, 0), (1, 0), (1, 1), (-1, 1))
-    torso = [c - 60 * up + s * 90 * across - t * 200 * up for s, t in corners]
-    cv2.fillConvexPoly(fg, np.round(np.array(torso)).astype(np.int32), 255)
-    # an arm raised across the head: skin through the band and beyond it
-    a0, a1 = c - 150 * across + 10 * up, c + 150 * across + 10 * up
-    cv2.line(skin, tuple(np.round(a0).astype(int)), tuple(np.round(a1).astype(int)), 255, 24)
-    fg |= skin
-    out, found = remove_head(skin, fg, up, DEFAULT, image_size=(640, 480))
-    assert found is not None
-    poly = head_band(found, up, DEFAULT).astype(np.float32).reshape(-1, 1, 2)
-    removed = np.argwhere((skin > 0) & (out == 0))[:, ::-1].astype(float)
-    kept = np.argwhere(out > 0)[:, ::-1].astype(float)
-    assert len(removed) > 1000 and len(kept) > 1000
-    d_removed = np.array([cv2.pointPolygonTest(poly, tuple(p), True) for p in removed])
-    d_kept = np.array([cv2.pointPolygonTest(poly, tuple(p), True) for p in kept])
-    assert d_removed.min() >= -1.5  # removed pixels: inside the band (pixel rounding)
-    assert d_kept.max() <= 1.5  # kept pixels: outside it
-    assert head_band(None, up, DEFAULT) is None
