@@ -351,6 +351,65 @@ class MedialLine:
 EMPTY_MEDIAL = MedialLine(np.zeros((0, 2)), np.zeros(0), 0.0)
 
 
+@dataclass(frozen=True)
+class Thinned:
+    """A silhouette thinned at reduced resolution (:func:`thin_silhouette`).
+
+    Attributes
+    ----------
+    box : (x, y, w, h)
+        Bounding box of the mask's pixels.
+    pad : int
+        Zero border around the box in ``crop`` and ``dt``.
+    crop : (h + 2 pad, w + 2 pad) uint8 0/255
+        The box of the mask, padded.
+    dt : float32 array like ``crop``
+        Its Euclidean distance transform.
+    factor : int
+        Downsampling factor of ``small`` and ``skeleton``.
+    small : uint8 0/255
+        ``crop`` downsampled and smoothed (thesis 4.6.4), thresholded.
+    skeleton : uint8 0/1 like ``small``
+        Zhang-Suen skeleton of ``small``; pixel ``(i, j)`` maps to
+        ``((j, i) + 0.5) * factor - 0.5`` in ``crop``.
+    """
+
+    box: tuple[int, int, int, int]
+    pad: int
+    crop: NDArray
+    dt: NDArray
+    factor: int
+    small: NDArray
+    skeleton: NDArray
+
+
+def thin_silhouette(mask: NDArray, params: EngineParams | None = None) -> Thinned | None:
+    """Skeleton of a silhouette, thinned where its widest part is ``medial_target_radius_px``.
+
+    Downsampling to that radius keeps the thinning cheap and its spurs short;
+    None for an empty mask.
+    """
+    p = params or EngineParams()
+    x, y, w, h = _box(mask)
+    if w == 0 or h == 0:
+        return None
+    pad = 2
+    crop = np.zeros((h + 2 * pad, w + 2 * pad), np.uint8)
+    crop[pad:-pad, pad:-pad] = _binary(mask[y : y + h, x : x + w])
+    dt = cv2.distanceTransform(crop, cv2.DIST_L2, 3)
+    f = max(1, int(float(dt.max()) / p.medial_target_radius_px))
+    small = crop
+    if f > 1:
+        small = cv2.resize(
+            crop,
+            (max(1, crop.shape[1] // f), max(1, crop.shape[0] // f)),
+            interpolation=cv2.INTER_AREA,
+        )
+    # smoothing of the input (thesis 4.6.4) before the skeleton
+    small = cv2.compare(cv2.GaussianBlur(small, (5, 5), 1.0), 127, cv2.CMP_GT)
+    return Thinned((x, y, w, h), pad, crop, dt, f, small, zhang_suen(small))
+
+
 def medial_line(mask: NDArray, params: EngineParams | None = None) -> MedialLine:
     """Medial line of a silhouette: longest branch of its skeleton (thesis 4.6.4).
 
@@ -363,25 +422,12 @@ def medial_line(mask: NDArray, params: EngineParams | None = None) -> MedialLine
     MedialLine; empty (M = 0) when the mask is empty.
     """
     p = params or EngineParams()
-    x, y, w, h = _box(mask)
-    if w == 0 or h == 0:
+    t = thin_silhouette(mask, p)
+    if t is None:
         return EMPTY_MEDIAL
-    pad = 2
-    crop = np.zeros((h + 2 * pad, w + 2 * pad), np.uint8)
-    crop[pad:-pad, pad:-pad] = _binary(mask[y : y + h, x : x + w])
-    dt = cv2.distanceTransform(crop, cv2.DIST_L2, 3)
+    sk, f, dt = t.skeleton, t.factor, t.dt
+    (x, y, _, _), pad = t.box, t.pad
     r_max = float(dt.max())
-    f = max(1, int(r_max / p.medial_target_radius_px))
-    small = crop
-    if f > 1:
-        small = cv2.resize(
-            crop,
-            (max(1, crop.shape[1] // f), max(1, crop.shape[0] // f)),
-            interpolation=cv2.INTER_AREA,
-        )
-    # smoothing of the input (thesis 4.6.4) before the skeleton
-    small = cv2.GaussianBlur(small, (5, 5), 1.0)
-    sk = zhang_suen(small > 127)
     path = longest_path(sk)
     if len(path) == 0:
         return EMPTY_MEDIAL

@@ -47,7 +47,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from limbscope.core.medial import skeleton_graph, skeleton_nodes, zhang_suen
+from limbscope.core.medial import skeleton_graph, skeleton_nodes, thin_silhouette
 from limbscope.core.params import EngineParams
 from numpy.typing import NDArray
 from scipy.sparse import csgraph
@@ -984,23 +984,11 @@ def split_limbs(mask: NDArray, params: EngineParams | None = None) -> list[NDArr
     list of (H, W) uint8 0/255 masks, ``[mask]`` when it is one limb.
     """
     p = params or EngineParams()
-    x, y, w, h = cv2.boundingRect(mask)
-    if w < 3 or h < 3:
+    t = thin_silhouette(mask, p)
+    if t is None or min(t.box[2:]) < 3:
         return [mask]
-    pad = 2
-    crop = np.zeros((h + 2 * pad, w + 2 * pad), np.uint8)
-    crop[pad:-pad, pad:-pad] = cv2.compare(mask[y : y + h, x : x + w], 0, cv2.CMP_GT)
-    dt = cv2.distanceTransform(crop, cv2.DIST_L2, 3)
-    f = max(1, int(float(dt.max()) / p.medial_target_radius_px))
-    small = crop
-    if f > 1:
-        small = cv2.resize(
-            crop,
-            (max(1, crop.shape[1] // f), max(1, crop.shape[0] // f)),
-            interpolation=cv2.INTER_AREA,
-        )
-    small = cv2.compare(cv2.GaussianBlur(small, (5, 5), 1.0), 127, cv2.CMP_GT)
-    sk = zhang_suen(small)
+    (x, y, w, h), pad = t.box, t.pad
+    crop, f, small, sk = t.crop, t.factor, t.small, t.skeleton
     ends, junc = skeleton_nodes(sk)
     if np.count_nonzero(ends) <= 2 or not junc.any():
         return [mask]
