@@ -197,6 +197,20 @@ class EngineParams:
     skin_adapt_iterations: int = 3
     skin_min_samples: int = 200
     skin_half_resolution: bool = True
+    # skin
+    #: segment.recover_skin_outline: band (fraction of the image diagonal) beyond the skin
+    #: mask searched for mixed skin / background pixels, and the window of the local skin colour
+    skin_edge_frac: float = 0.004
+    #: segment.recover_skin_outline: least skin fraction alpha of a mixed pixel (0.5: majority)
+    skin_edge_min_alpha: float = 0.5
+    #: segment.recover_skin_outline: most alpha (beyond 1: darker than the nearby skin, shade)
+    skin_edge_max_alpha: float = 1.5
+    #: segment.recover_skin_outline: most distance from the skin-background line: this
+    #: fraction of |s - b| plus skin_edge_noise grey levels (sensor noise, about 3 sigma)
+    skin_edge_max_residual: float = 0.15
+    skin_edge_noise: float = 6.0
+    #: segment.recover_skin_outline: least |skin - background| (BGR grey levels) to unmix
+    skin_edge_min_contrast: float = 20.0
     arm_isolation: bool = True
     #: segment.split_limbs: a skeleton branch is a limb when this many junction radii long
     limb_branch_radii: float = 2.5
@@ -247,6 +261,9 @@ class EngineParams:
             "neck_length_scale",
             "limb_branch_radii",
             "limb_turn_deg",
+            "skin_edge_max_alpha",
+            "skin_edge_max_residual",
+            "skin_edge_noise",
         )
         for name in positive:
             if getattr(self, name) <= 0:
@@ -262,6 +279,8 @@ class EngineParams:
             "elbow_length_ratio",
             "skin_min_chroma",
             "skin_max_chroma",
+            "skin_edge_frac",
+            "skin_edge_min_alpha",
         )
         for name in fractions:
             if not 0 <= getattr(self, name) < 1:

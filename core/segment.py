@@ -60,6 +60,7 @@ __all__ = [
     "chroma_skin_prior",
     "skin_mask",
     "rescue_shadowed_skin",
+    "recover_skin_outline",
     "clean_mask",
     "isolate_arm",
     "split_limbs",
@@ -508,6 +509,7 @@ def rescue_shadowed_skin(
     background: BackgroundModel,
     skin_model: SkinModel,
     params: EngineParams | None = None,
+    foreground: NDArray | None = None,
 ) -> NDArray:
     """The shadow-labelled pixels that are skin: skin in front of a lighter background.
 
@@ -523,11 +525,16 @@ def rescue_shadowed_skin(
     background's at that pixel.  Colours are those of the pixel's 2 x 2 cell
     mean (what the half-resolution skin test sees; sensor noise in (r, g) is a
     few units on single pixels).  The rescued set is then opened with the
-    clean-up's opening kernel (``open_frac``): what comes back are regions of
-    shaded skin, not the one- or two-pixel rims of mixed skin and wall colour
-    along a lit limb's outline (measured on the default phantom: such rims
-    and shaded-face specks were most of the rescued pixels, and the ragged
-    outline they gave cost elbow detections).
+    clean-up's opening kernel (``open_frac``) together with ``foreground``
+    when given (else alone): what comes back are regions of shaded skin, not
+    the one- or two-pixel rims of mixed skin and wall colour along a lit
+    limb's outline (measured on the default phantom: such rims and
+    shaded-face specks were most of the rescued pixels, and the ragged
+    outline they gave cost elbow detections).  Opening the rescued pixels
+    alone also dropped the shaded band along a limb's side where it is
+    thinner than the kernel next to the lit foreground (very light skin
+    before a light wall: 0.78 of the arm's pixels back instead of 0.87,
+    light-lab4 phantom, 4 views x 4 frames).
 
     Only with the adaptive skin model, once it has been fitted: the chroma
     prior alone accepts shadows on warm surfaces (wood, beige walls).
@@ -536,6 +543,9 @@ def rescue_shadowed_skin(
     ----------
     image : (H, W, 3) uint8 BGR
     shadow : (H, W) uint8 0/255, from :meth:`BackgroundModel.foreground_and_shadow`
+    foreground : (H, W) uint8 0/255, optional
+        The foreground without shadows: the opening runs on its union with the
+        rescued pixels.
 
     Returns
     -------
@@ -580,7 +590,90 @@ def rescue_shadowed_skin(
         x, y, w, h = cv2.boundingRect(out)
         x0, y0 = max(0, x - k), max(0, y - k)
         box = (slice(y0, min(H, y + h + k)), slice(x0, min(W, x + w + k)))
-        out[box] = cv2.morphologyEx(out[box], cv2.MORPH_OPEN, _ellipse(k))
+        if foreground is None:
+            out[box] = cv2.morphologyEx(out[box], cv2.MORPH_OPEN, _ellipse(k))
+        else:
+            both = cv2.morphologyEx(
+                cv2.bitwise_or(out[box], foreground[box]), cv2.MORPH_OPEN, _ellipse(k)
+            )
+            out[box] = cv2.bitwise_and(out[box], both)
+    return out
+
+
+def recover_skin_outline(
+    image: NDArray,
+    skin: NDArray,
+    candidates: NDArray,
+    background_image: NDArray,
+    params: EngineParams | None = None,
+    image_size: tuple[int, int] | None = None,
+) -> NDArray:
+    """Skin pixels along the skin mask's outline that are mixtures of skin and background.
+
+    Along a limb's outline a pixel sees partly the skin and partly the wall
+    behind it; at half resolution the skin test sees 2 x 2 of them.  Its
+    colour lies between the two, with the hue and chroma of neither, so the
+    skin test rejects it: a very dark limb before a light wall lost a band
+    of 1-4 px on each side (0.14-0.25 of its pixels, dark-ring3 phantom), a
+    light one the same where the shadow test had taken its shaded side.
+    Per pixel the two colours are known: the background's ``b`` (the learned
+    background image) and the skin's ``s`` (mean of the skin mask's pixels
+    within ``skin_edge_frac`` of the diagonal).  The pixel's colour ``c`` is
+    unmixed along the line between them, ``alpha = (c - b).(s - b) / |s - b|^2``;
+    it is skin when the skin covers the majority (``alpha >=
+    skin_edge_min_alpha``; up to ``skin_edge_max_alpha``, beyond 1 the
+    skin's own shading), its colour lies near that line (distance at most
+    ``skin_edge_max_residual |s - b| + skin_edge_noise``: clothing or another
+    surface next to the skin is off it), and the two colours differ enough to unmix
+    (``|s - b| >= skin_edge_min_contrast`` grey levels).  A cast shadow on the
+    wall is darker than the wall along ``b`` itself, not toward the skin, and
+    stays out.
+
+    Parameters
+    ----------
+    image : (H, W, 3) uint8 BGR
+    skin : (H, W) uint8 0/255, the skin mask
+    candidates : (H, W) uint8 0/255
+        Pixels that may be given back (foreground and shadow-labelled pixels).
+    background_image : (H, W, 3) uint8 BGR, the background at the same pixels
+    image_size : (width, height), optional
+        Size of the full image when these are crops of it (sets the band width).
+
+    Returns
+    -------
+    (H, W) uint8 0/255: the recovered pixels (not in ``skin``).
+    """
+    p = params or EngineParams()
+    H, W = skin.shape
+    w, h = image_size or (W, H)
+    r = max(1, int(round(p.skin_edge_frac * math.hypot(w, h))))
+    out = np.zeros_like(skin)
+    k = 2 * r + 1
+    near = cv2.dilate(skin, _ellipse(k))
+    cand = cv2.bitwise_and(cv2.subtract(candidates, skin), near)
+    nz = cv2.findNonZero(cand)
+    if nz is None:
+        return out
+    xs, ys = nz.reshape(-1, 2).T
+    on = (skin > 0).astype(np.float32)
+    cnt = cv2.boxFilter(on, -1, (k, k), normalize=False)[ys, xs]
+    tot = cv2.boxFilter(image.astype(np.float32) * on[..., None], -1, (k, k), normalize=False)
+    ok = cnt > 0
+    xs, ys, cnt = xs[ok], ys[ok], cnt[ok]
+    sk = tot[ys, xs] / cnt[:, None]
+    b = background_image[ys, xs].astype(np.float32)
+    d = sk - b
+    n2 = np.einsum("ij,ij->i", d, d)
+    e = image[ys, xs].astype(np.float32) - b
+    alpha = np.einsum("ij,ij->i", e, d) / np.maximum(n2, 1e-6)
+    res2 = np.einsum("ij,ij->i", e, e) - alpha * alpha * n2
+    keep = (
+        (n2 >= np.float32(p.skin_edge_min_contrast) ** 2)
+        & (alpha >= p.skin_edge_min_alpha)
+        & (alpha <= p.skin_edge_max_alpha)
+        & (res2 <= (np.float32(p.skin_edge_max_residual) * np.sqrt(n2) + p.skin_edge_noise) ** 2)
+    )
+    out[ys[keep], xs[keep]] = 255
     return out
 
 
@@ -1168,7 +1261,7 @@ def segment_view(
     """
     p = params or EngineParams()
     fg, shadow = background.foreground_and_shadow(image)
-    fg = cv2.bitwise_or(fg, rescue_shadowed_skin(image, shadow, background, skin_model, p))
+    fg = cv2.bitwise_or(fg, rescue_shadowed_skin(image, shadow, background, skin_model, p, fg))
     H, W = fg.shape
     size = (W, H)
     # work inside the person's bounding box (specks opened away first): same result, less work
@@ -1183,6 +1276,13 @@ def segment_view(
         return Segmentation(foreground=fg, skin=skin, arm=arm, rule="no foreground")
     fg_c = fg[box]
     skin_c = skin_mask(image[box], fg_c, skin_model, half=p.skin_half_resolution)
+    if p.skin_filter == "adaptive":
+        more = recover_skin_outline(
+            image[box], skin_c, cv2.bitwise_or(fg_c, shadow[box]),
+            background.background_image()[box], p, image_size=size,
+        )
+        skin_c = cv2.bitwise_or(skin_c, more)
+        fg[box] = cv2.bitwise_or(fg_c, more)
     skin_c = clean_mask(skin_c, p, image_size=size)
     skin[box] = skin_c
     if not p.arm_isolation:

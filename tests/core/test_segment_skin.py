@@ -1,0 +1,154 @@
+"""Skin at the extremes of the Monk scale before walls of similar brightness (exact answers).
+
+Scenes are drawn at 4 x 4 supersampling and area-averaged, so every outline
+pixel is an exact mixture of skin and wall with a known skin fraction: the
+true silhouette is the set of pixels at least half covered by skin.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from limbscope.core.params import EngineParams
+from limbscope.core.segment import (
+    BackgroundModel,
+    SkinModel,
+    recover_skin_outline,
+    rescue_shadowed_skin,
+    segment_view,
+    skin_mask,
+)
+
+SS = 4  # supersampling
+
+
+def bgr(hexs: str) -> np.ndarray:
+    r, g, b = (int(hexs[i : i + 2], 16) for i in (0, 2, 4))
+    return np.array([b, g, r], float)
+
+
+def _render(layers, h, w, wall):
+    """Area-averaged image and per-layer coverage of (mask_fn(hi-res canvas), colour) layers."""
+    H, W = h * SS, w * SS
+    img = np.empty((H, W, 3), np.float32)
+    img[:] = wall
+    cover = []
+    for draw, colour in layers:
+        m = np.zeros((H, W), np.uint8)
+        draw(m)
+        img[m > 0] = colour
+        cover.append(cv2.resize(m.astype(np.float32) / 255, (w, h), interpolation=cv2.INTER_AREA))
+    small = cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA)
+    return small, cover
+
+
+def _noisy(img, rng, sigma=2.0):
+    return np.clip(np.round(img + rng.normal(0, sigma, img.shape)), 0, 255).astype(np.uint8)
+
+
+def _bar(x0, y0, x1, y1, angle=8.0):
+    """A slanted bar (limb) on the hi-res canvas: outline pixels get every skin fraction."""
+    c = ((x0 + x1) / 2 * SS, (y0 + y1) / 2 * SS)
+    size = ((x1 - x0) * SS, (y1 - y0) * SS)
+    box = cv2.boxPoints((c, size, angle)).astype(np.int32)
+    return lambda m: cv2.fillPoly(m, [box], 255)
+
+
+def _learn(bg_img, rng, p):
+    return BackgroundModel(p).learn(_noisy(bg_img, rng) for _ in range(10))
+
+
+@pytest.mark.parametrize("tone", ["292420", "3a312a"])  # MST-10, MST-9
+def test_dark_skin_outline_before_a_light_wall_is_recovered_by_unmixing(tone):
+    """Very dark skin before a light grey wall: the skin test rejects the mixed outline
+    pixels (about 2 px each side); unmixing them against the wall gives back exactly the
+    pixels at least half skin, and neither the blue top touching the arm nor the arm's
+    cast shadow on the wall."""
+    rng = np.random.default_rng(11)
+    h, w = 360, 480  # diagonal 600: skin_edge_frac 0.004 -> a 2 px band
+    wall = bgr("c8ccd0")
+    p = EngineParams()
+    model = _learn(np.full((h, w, 3), wall, np.float32), rng, p)
+    layers = [
+        (_bar(60, 120, 420, 180), bgr(tone)),  # the arm
+        (lambda m: cv2.rectangle(m, (300 * SS, 180 * SS), (400 * SS, 300 * SS), 255, -1),
+         bgr("2a4f8c")),  # the blue top, touching the arm
+    ]
+    img_f, (arm_c, top_c) = _render(layers, h, w, wall)
+    shadow = np.zeros((h, w), bool)
+    shadow[190:230, 60:250] = True  # cast shadow on the wall, next to the arm
+    shadow &= (arm_c == 0) & (top_c == 0)
+    img_f[shadow] *= 0.6
+    img = _noisy(img_f, rng)
+    fg, sh = model.foreground_and_shadow(img)
+    skin_model = SkinModel(p)
+    skin = skin_mask(img, fg, skin_model, half=True)
+    truth = arm_c >= 0.5
+    inner = cv2.erode(truth.astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+    # the outline against the wall (the top is drawn over the arm: its pixels are the top's)
+    near_top = cv2.dilate((top_c > 0).astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    band = truth & ~inner & ~near_top
+    inner &= ~near_top
+    got = skin > 0
+    assert got[inner].mean() >= 0.9
+    assert got[band].mean() <= 0.9  # the problem: the skin test loses the outline
+    more = recover_skin_outline(img, skin, cv2.bitwise_or(fg, sh), model.background_image(), p)
+    both = got | (more > 0)
+    assert both[band].mean() >= 0.95
+    # what comes back is the arm's own outline: at least half skin, nothing else
+    assert (more > 0)[arm_c < 0.5].sum() <= 0.02 * band.sum()
+    assert not (more > 0)[(top_c == 1) & (arm_c == 0)].any()  # the top itself
+    assert (more > 0)[(top_c >= 0.75) & (arm_c <= 0.25)].mean() <= 0.05
+    assert not (more > 0)[shadow].any()
+    # the whole step: segment_view keeps the recovered outline in the skin mask
+    seg = segment_view(img, model, SkinModel(p), p.with_(arm_isolation=False))
+    assert (seg.skin > 0)[band].mean() >= 0.95
+
+
+def test_unmixing_needs_contrast_between_skin_and_background():
+    """Skin before a wall of the same colour: nothing to unmix, nothing recovered."""
+    rng = np.random.default_rng(12)
+    h, w = 240, 320
+    tone = bgr("a07e56")
+    p = EngineParams()
+    img_f, (arm_c,) = _render([(_bar(40, 80, 280, 130), tone)], h, w, tone + 6)
+    img = _noisy(img_f, rng)
+    bg = np.full((h, w, 3), tone + 6, np.float32).astype(np.uint8)
+    skin = np.where(arm_c >= 1.0, 255, 0).astype(np.uint8)
+    every = np.full((h, w), 255, np.uint8)
+    assert not recover_skin_outline(img, skin, every, bg, p).any()
+    # with contrast, the same call recovers the outline
+    assert recover_skin_outline(img, skin, every, bg, p.with_(skin_edge_min_contrast=1.0)).any()
+
+
+def test_shaded_side_of_very_light_skin_before_a_light_wall_comes_back_whole():
+    """MST-1 skin before a light wall: the limb's shaded side (a 4 px band, thinner than
+    the clean-up's opening) passes the shadow test.  Opened alone, the rescued band is
+    lost; opened with the lit foreground it comes back, and the arm's cast shadow on the
+    wall beside it stays out."""
+    rng = np.random.default_rng(13)
+    h, w = 720, 960  # diagonal 1200: opening kernel 5 px
+    wall = bgr("c8d0dc")  # light, slightly cool (the wall of the light-lab4 phantom)
+    p = EngineParams()
+    assert p.scaled((w, h)).open_px == 5
+    model = _learn(np.full((h, w, 3), wall, np.float32), rng, p)
+    frame = np.empty((h, w, 3), np.float32)
+    frame[:] = wall
+    frame[200:260, 100:700] = bgr("f6ede4")  # lit MST-1 skin
+    frame[260:264, 100:700] = bgr("f6ede4") * 0.75  # its shaded side, darker than the wall
+    frame[264:300, 100:700] = wall * 0.6  # cast shadow on the wall
+    img = _noisy(frame, rng)
+    fg, sh = model.foreground_and_shadow(img)
+    band = np.zeros((h, w), bool)
+    band[260:264, 104:696] = True
+    cast = np.zeros((h, w), bool)
+    cast[265:300, 100:700] = True
+    assert (sh > 0)[band].mean() >= 0.9  # the shadow test takes the shaded skin
+    skin_model = SkinModel(p)
+    skin_mask(img, fg, skin_model, half=True)  # fits the per-session model on the lit skin
+    alone = rescue_shadowed_skin(img, sh, model, skin_model, p) > 0
+    with_fg = rescue_shadowed_skin(img, sh, model, skin_model, p, fg) > 0
+    assert alone[band].mean() <= 0.2
+    assert with_fg[band].mean() >= 0.9
+    assert with_fg[cast].mean() <= 0.01
