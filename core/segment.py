@@ -618,7 +618,11 @@ def recover_skin_outline(
     light one the same where the shadow test had taken its shaded side.
     Per pixel the two colours are known: the background's ``b`` (the learned
     background image) and the skin's ``s`` (mean of the skin mask's pixels
-    within ``skin_edge_frac`` of the diagonal).  The pixel's colour ``c`` is
+    within ``skin_edge_frac`` of the diagonal; only pixels of regions the
+    clean-up keeps -- opened, at least ``min_component_frac`` of the image --
+    so that a speck the skin test let through, on a dark shoe or in a
+    shadow, does not grow into a blob of its own colour that passes the
+    clean-up: the recovery adds no component).  The pixel's colour ``c`` is
     unmixed along the line between them, ``alpha = (c - b).(s - b) / |s - b|^2``;
     it is skin when the skin covers the majority (``alpha >=
     skin_edge_min_alpha``; up to ``skin_edge_max_alpha``, beyond 1 the
@@ -649,13 +653,22 @@ def recover_skin_outline(
     r = max(1, int(round(p.skin_edge_frac * math.hypot(w, h))))
     out = np.zeros_like(skin)
     k = 2 * r + 1
-    near = cv2.dilate(skin, _ellipse(k))
+    # the skin regions the clean-up keeps (opened, components of at least min_component_px):
+    # specks of a dark shoe or a shadow the skin test let through would otherwise grow into
+    # blobs of their own colour, large enough to pass the clean-up
+    px = p.scaled((w, h))
+    seed = cv2.morphologyEx(skin, cv2.MORPH_OPEN, _ellipse(px.open_px)) if px.open_px > 1 else skin
+    n, labels, stats = _components(seed)
+    small = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] < px.min_component_px) + 1
+    if small.size:
+        seed = np.where(np.isin(labels, small), 0, seed).astype(np.uint8)
+    near = cv2.dilate(seed, _ellipse(k))
     cand = cv2.bitwise_and(cv2.subtract(candidates, skin), near)
     nz = cv2.findNonZero(cand)
     if nz is None:
         return out
     xs, ys = nz.reshape(-1, 2).T
-    on = (skin > 0).astype(np.float32)
+    on = (seed > 0).astype(np.float32)
     cnt = cv2.boxFilter(on, -1, (k, k), normalize=False)[ys, xs]
     tot = cv2.boxFilter(image.astype(np.float32) * on[..., None], -1, (k, k), normalize=False)
     ok = cnt > 0
