@@ -12,7 +12,10 @@ Steps, each a small function:
    * :func:`chroma_skin_prior` -- a luminance-independent hue / chroma gate;
    * :class:`SkinModel` -- the prior refined per session by a Gaussian fitted
      in normalised (r, g) to the foreground's own skin pixels (iterated, blended over
-     frames), so a very light or very dark subject gets their own model.
+     frames), so a very light or very dark subject gets their own model;
+   * :func:`recover_skin_outline` -- the outline pixels that mix skin and the
+     wall behind it (the skin test rejects their in-between colour), unmixed
+     per pixel against the learned background.
 
 3. :func:`clean_mask` -- opening, closing, hole filling, small components out.
 4. :func:`remove_head` -- removes the head and neck (the thickest part of
@@ -27,7 +30,8 @@ Steps, each a small function:
 Shadows: the shadow test also takes light skin in front of a lighter wall for
 shadow; :func:`rescue_shadowed_skin` gives such pixels back when the
 per-session skin model accepts them and their chromaticity differs from the
-wall's (a cast shadow keeps the wall's).
+wall's (a cast shadow keeps the wall's), and :func:`recover_skin_outline`
+those along the outline that mix skin and wall.
 
 Known limits (measured on the phantom): a hand on or in front of the face is
 removed with the head unless the 3D stage passes its prediction (``hints``);
@@ -657,23 +661,37 @@ def recover_skin_outline(
     # specks of a dark shoe or a shadow the skin test let through would otherwise grow into
     # blobs of their own colour, large enough to pass the clean-up
     px = p.scaled((w, h))
-    seed = cv2.morphologyEx(skin, cv2.MORPH_OPEN, _ellipse(px.open_px)) if px.open_px > 1 else skin
+    if px.open_px > 1:
+        seed = cv2.morphologyEx(skin, cv2.MORPH_OPEN, _ellipse(px.open_px))
+    else:
+        seed = skin.copy()
     n, labels, stats = _components(seed)
     small = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] < px.min_component_px) + 1
-    if small.size:
-        seed = np.where(np.isin(labels, small), 0, seed).astype(np.uint8)
+    if small.size > 16:
+        keep = np.full(n, 255, np.uint8)
+        keep[0] = 0
+        keep[small] = 0
+        seed = keep[labels]
+    for i in small if small.size <= 16 else ():  # a few specks: clear them in their boxes
+        x, y, bw, bh = (int(v) for v in stats[i, :4])
+        seed[y : y + bh, x : x + bw][labels[y : y + bh, x : x + bw] == i] = 0
     near = cv2.dilate(seed, _ellipse(k))
     cand = cv2.bitwise_and(cv2.subtract(candidates, skin), near)
     nz = cv2.findNonZero(cand)
     if nz is None:
         return out
     xs, ys = nz.reshape(-1, 2).T
-    on = (seed > 0).astype(np.float32)
-    cnt = cv2.boxFilter(on, -1, (k, k), normalize=False)[ys, xs]
-    tot = cv2.boxFilter(image.astype(np.float32) * on[..., None], -1, (k, k), normalize=False)
-    ok = cnt > 0
-    xs, ys, cnt = xs[ok], ys[ok], cnt[ok]
-    sk = tot[ys, xs] / cnt[:, None]
+    # window sums of the seed's colours (B, G, R) and its pixel count at the candidates,
+    # from one 4-channel integral image
+    on = cv2.threshold(seed, 0, 1, cv2.THRESH_BINARY)[1]
+    ii = cv2.integral(cv2.merge([*cv2.split(cv2.bitwise_and(image, image, mask=seed)), on]))
+    ii = ii.reshape(-1, 4)
+    y0, y1 = np.maximum(ys - r, 0) * (W + 1), np.minimum(ys + r + 1, H) * (W + 1)
+    x0, x1 = np.maximum(xs - r, 0), np.minimum(xs + r + 1, W)
+    win = ii[y1 + x1] - ii[y0 + x1] - ii[y1 + x0] + ii[y0 + x0]  # (N, 4) int32
+    ok = win[:, 3] > 0
+    xs, ys, win = xs[ok], ys[ok], win[ok].astype(np.float32)
+    sk = win[:, :3] / win[:, 3:]
     b = background_image[ys, xs].astype(np.float32)
     d = sk - b
     n2 = np.einsum("ij,ij->i", d, d)

@@ -152,3 +152,36 @@ def test_shaded_side_of_very_light_skin_before_a_light_wall_comes_back_whole():
     assert alone[band].mean() <= 0.2
     assert with_fg[band].mean() >= 0.9
     assert with_fg[cast].mean() <= 0.01
+
+
+MONK = ["f6ede4", "f3e7db", "f7ead0", "eadaba", "d7bd96", "a07e56", "825c43", "604134",
+        "3a312a", "292420"]  # Monk Skin Tone scale, MST-1 (lightest) to MST-10
+
+
+@pytest.mark.parametrize("wall", ["c8d0dc", "7a7f86"])  # light cool wall, mid-grey wall
+@pytest.mark.parametrize("tone", MONK)
+def test_segment_view_outline_of_every_tone_is_the_half_coverage_outline(tone, wall):
+    """A slanted limb of each Monk tone before a plain wall, lit from one side (the far
+    side 30 % darker): the skin mask is the set of pixels at least half covered by skin,
+    to within the pixels at exactly the boundary (IoU >= 0.97)."""
+    rng = np.random.default_rng(int(tone, 16) % 1000)
+    h, w = 360, 480
+    p = EngineParams()
+    wall_c = bgr(wall)
+    model = _learn(np.full((h, w, 3), wall_c, np.float32), rng, p)
+    H, W = h * SS, w * SS
+    hi = np.empty((H, W, 3), np.float32)
+    hi[:] = wall_c
+    m = np.zeros((H, W), np.uint8)
+    _bar(60, 140, 420, 200, angle=6.0)(m)
+    yy = np.arange(H, dtype=np.float32)[:, None] / SS
+    shade = np.clip(1.0 - 0.3 * (yy - 140) / 60, 0.7, 1.0)  # lit from above
+    hi[m > 0] = (bgr(tone) * shade[..., None].repeat(W, 1))[m > 0]
+    img = _noisy(cv2.resize(hi, (w, h), interpolation=cv2.INTER_AREA), rng)
+    truth = cv2.resize(m.astype(np.float32) / 255, (w, h), interpolation=cv2.INTER_AREA) >= 0.5
+    skin_model = SkinModel(p)
+    for _ in range(3):  # a few frames: the per-session model settles
+        seg = segment_view(img, model, skin_model, p.with_(arm_isolation=False))
+    got = seg.skin > 0
+    iou = (got & truth).sum() / (got | truth).sum()
+    assert iou >= 0.97, iou
