@@ -198,6 +198,12 @@ class EngineParams:
     skin_min_samples: int = 200
     skin_half_resolution: bool = True
     # skin
+    #: segment_view runs segment.recover_skin_outline.  Off: it recovers the outline of very
+    #: dark skin before light walls (arm pixels 0.75-0.86 -> 0.99-1.00 of the truth, dark-ring3
+    #: phantom; coverage 64/55/56 -> 68/58/54 %, roll MAE 23.5 -> 17.7, elbow 8.8 -> 6.1 deg),
+    #: but on very light skin before a light wall (light-lab4) the fuller masks gave worse
+    #: joints downstream (radius -2.3 in, yaw max 193 deg), not yet understood
+    skin_unmix_outline: bool = False
     #: segment.recover_skin_outline: band (fraction of the image diagonal) beyond the skin
     #: mask searched for mixed skin / background pixels, and the window of the local skin colour
     skin_edge_frac: float = 0.004
@@ -232,14 +238,16 @@ class EngineParams:
         _choice(self, "method", METHODS)
         _choice(self, "skin_filter", SKIN_FILTERS)
         _choice(self, "background", BACKGROUND_MODELS)
-        for name in ("skin_half_resolution", "arm_isolation"):
+        for name in ("skin_half_resolution", "arm_isolation", "skin_unmix_outline"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(
                     f"EngineParams.{name}: expected true or false, got {getattr(self, name)!r}"
                 )
         for f in fields(self):
             v = getattr(self, f.name)
-            if isinstance(v, str) or f.name in ("skin_half_resolution", "arm_isolation"):
+            if isinstance(v, str) or f.name in (
+                "skin_half_resolution", "arm_isolation", "skin_unmix_outline"
+            ):
                 continue
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
                 raise ValueError(f"EngineParams.{f.name}: expected a finite number, got {v!r}")

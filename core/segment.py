@@ -15,7 +15,8 @@ Steps, each a small function:
      frames), so a very light or very dark subject gets their own model;
    * :func:`recover_skin_outline` -- the outline pixels that mix skin and the
      wall behind it (the skin test rejects their in-between colour), unmixed
-     per pixel against the learned background.
+     per pixel against the learned background (``skin_unmix_outline``; off
+     by default, see :class:`~limbscope.core.params.EngineParams`).
 
 3. :func:`clean_mask` -- opening, closing, hole filling, small components out.
 4. :func:`remove_head` -- removes the head and neck (the thickest part of
@@ -30,8 +31,7 @@ Steps, each a small function:
 Shadows: the shadow test also takes light skin in front of a lighter wall for
 shadow; :func:`rescue_shadowed_skin` gives such pixels back when the
 per-session skin model accepts them and their chromaticity differs from the
-wall's (a cast shadow keeps the wall's), and :func:`recover_skin_outline`
-those along the outline that mix skin and wall.
+wall's (a cast shadow keeps the wall's).
 
 Known limits (measured on the phantom): a hand on or in front of the face is
 removed with the head unless the 3D stage passes its prediction (``hints``);
@@ -513,7 +513,6 @@ def rescue_shadowed_skin(
     background: BackgroundModel,
     skin_model: SkinModel,
     params: EngineParams | None = None,
-    foreground: NDArray | None = None,
 ) -> NDArray:
     """The shadow-labelled pixels that are skin: skin in front of a lighter background.
 
@@ -529,16 +528,11 @@ def rescue_shadowed_skin(
     background's at that pixel.  Colours are those of the pixel's 2 x 2 cell
     mean (what the half-resolution skin test sees; sensor noise in (r, g) is a
     few units on single pixels).  The rescued set is then opened with the
-    clean-up's opening kernel (``open_frac``) together with ``foreground``
-    when given (else alone): what comes back are regions of shaded skin, not
-    the one- or two-pixel rims of mixed skin and wall colour along a lit
-    limb's outline (measured on the default phantom: such rims and
-    shaded-face specks were most of the rescued pixels, and the ragged
-    outline they gave cost elbow detections).  Opening the rescued pixels
-    alone also dropped the shaded band along a limb's side where it is
-    thinner than the kernel next to the lit foreground (very light skin
-    before a light wall: 0.78 of the arm's pixels back instead of 0.87,
-    light-lab4 phantom, 4 views x 4 frames).
+    clean-up's opening kernel (``open_frac``): what comes back are regions of
+    shaded skin, not the one- or two-pixel rims of mixed skin and wall colour
+    along a lit limb's outline (measured on the default phantom: such rims
+    and shaded-face specks were most of the rescued pixels, and the ragged
+    outline they gave cost elbow detections).
 
     Only with the adaptive skin model, once it has been fitted: the chroma
     prior alone accepts shadows on warm surfaces (wood, beige walls).
@@ -547,9 +541,6 @@ def rescue_shadowed_skin(
     ----------
     image : (H, W, 3) uint8 BGR
     shadow : (H, W) uint8 0/255, from :meth:`BackgroundModel.foreground_and_shadow`
-    foreground : (H, W) uint8 0/255, optional
-        The foreground without shadows: the opening runs on its union with the
-        rescued pixels.
 
     Returns
     -------
@@ -594,13 +585,7 @@ def rescue_shadowed_skin(
         x, y, w, h = cv2.boundingRect(out)
         x0, y0 = max(0, x - k), max(0, y - k)
         box = (slice(y0, min(H, y + h + k)), slice(x0, min(W, x + w + k)))
-        if foreground is None:
-            out[box] = cv2.morphologyEx(out[box], cv2.MORPH_OPEN, _ellipse(k))
-        else:
-            both = cv2.morphologyEx(
-                cv2.bitwise_or(out[box], foreground[box]), cv2.MORPH_OPEN, _ellipse(k)
-            )
-            out[box] = cv2.bitwise_and(out[box], both)
+        out[box] = cv2.morphologyEx(out[box], cv2.MORPH_OPEN, _ellipse(k))
     return out
 
 
@@ -618,8 +603,8 @@ def recover_skin_outline(
     behind it; at half resolution the skin test sees 2 x 2 of them.  Its
     colour lies between the two, with the hue and chroma of neither, so the
     skin test rejects it: a very dark limb before a light wall lost a band
-    of 1-4 px on each side (0.14-0.25 of its pixels, dark-ring3 phantom), a
-    light one the same where the shadow test had taken its shaded side.
+    of 1-4 px on each side (0.14-0.25 of its pixels, dark-ring3 phantom).
+    :func:`segment_view` runs it with ``skin_unmix_outline`` (off by default).
     Per pixel the two colours are known: the background's ``b`` (the learned
     background image) and the skin's ``s`` (mean of the skin mask's pixels
     within ``skin_edge_frac`` of the diagonal; only pixels of regions the
@@ -1292,7 +1277,7 @@ def segment_view(
     """
     p = params or EngineParams()
     fg, shadow = background.foreground_and_shadow(image)
-    fg = cv2.bitwise_or(fg, rescue_shadowed_skin(image, shadow, background, skin_model, p, fg))
+    fg = cv2.bitwise_or(fg, rescue_shadowed_skin(image, shadow, background, skin_model, p))
     H, W = fg.shape
     size = (W, H)
     # work inside the person's bounding box (specks opened away first): same result, less work
@@ -1307,7 +1292,7 @@ def segment_view(
         return Segmentation(foreground=fg, skin=skin, arm=arm, rule="no foreground")
     fg_c = fg[box]
     skin_c = skin_mask(image[box], fg_c, skin_model, half=p.skin_half_resolution)
-    if p.skin_filter == "adaptive":
+    if p.skin_unmix_outline and p.skin_filter == "adaptive":
         more = recover_skin_outline(
             image[box], skin_c, cv2.bitwise_or(fg_c, shadow[box]),
             background.background_image()[box], p, image_size=size,

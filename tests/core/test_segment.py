@@ -91,6 +91,10 @@ def test_params_scale_with_the_image_diagonal():
         ("shadow_tau", 1.5),
         ("open_frac", 2.0),
         ("skin_adapt_iterations", 1.5),
+        ("skin_unmix_outline", "yes"),
+        ("skin_edge_min_alpha", 1.5),
+        ("skin_edge_noise", -1.0),
+        ("skin_edge_frac", 0.0 - 1e-3),
     ],
 )
 def test_params_reject_bad_values_naming_the_field(field, value):

@@ -15,7 +15,6 @@ from limbscope.core.segment import (
     BackgroundModel,
     SkinModel,
     recover_skin_outline,
-    rescue_shadowed_skin,
     segment_view,
     skin_mask,
 )
@@ -102,7 +101,8 @@ def test_dark_skin_outline_before_a_light_wall_is_recovered_by_unmixing(tone):
     assert (more > 0)[(top_c >= 0.75) & (arm_c <= 0.25)].mean() <= 0.05
     assert not (more > 0)[shadow].any()
     # the whole step: segment_view keeps the recovered outline in the skin mask
-    seg = segment_view(img, model, SkinModel(p), p.with_(arm_isolation=False))
+    on = p.with_(arm_isolation=False, skin_unmix_outline=True)
+    seg = segment_view(img, model, SkinModel(p), on)
     assert (seg.skin > 0)[band].mean() >= 0.95
 
 
@@ -122,38 +122,6 @@ def test_unmixing_needs_contrast_between_skin_and_background():
     assert recover_skin_outline(img, skin, every, bg, p.with_(skin_edge_min_contrast=1.0)).any()
 
 
-def test_shaded_side_of_very_light_skin_before_a_light_wall_comes_back_whole():
-    """MST-1 skin before a light wall: the limb's shaded side (a 4 px band, thinner than
-    the clean-up's opening) passes the shadow test.  Opened alone, the rescued band is
-    lost; opened with the lit foreground it comes back, and the arm's cast shadow on the
-    wall beside it stays out."""
-    rng = np.random.default_rng(13)
-    h, w = 720, 960  # diagonal 1200: opening kernel 5 px
-    wall = bgr("c8d0dc")  # light, slightly cool (the wall of the light-lab4 phantom)
-    p = EngineParams()
-    assert p.scaled((w, h)).open_px == 5
-    model = _learn(np.full((h, w, 3), wall, np.float32), rng, p)
-    frame = np.empty((h, w, 3), np.float32)
-    frame[:] = wall
-    frame[200:260, 100:700] = bgr("f6ede4")  # lit MST-1 skin
-    frame[260:264, 100:700] = bgr("f6ede4") * 0.75  # its shaded side, darker than the wall
-    frame[264:300, 100:700] = wall * 0.6  # cast shadow on the wall
-    img = _noisy(frame, rng)
-    fg, sh = model.foreground_and_shadow(img)
-    band = np.zeros((h, w), bool)
-    band[260:264, 104:696] = True
-    cast = np.zeros((h, w), bool)
-    cast[265:300, 100:700] = True
-    assert (sh > 0)[band].mean() >= 0.9  # the shadow test takes the shaded skin
-    skin_model = SkinModel(p)
-    skin_mask(img, fg, skin_model, half=True)  # fits the per-session model on the lit skin
-    alone = rescue_shadowed_skin(img, sh, model, skin_model, p) > 0
-    with_fg = rescue_shadowed_skin(img, sh, model, skin_model, p, fg) > 0
-    assert alone[band].mean() <= 0.2
-    assert with_fg[band].mean() >= 0.9
-    assert with_fg[cast].mean() <= 0.01
-
-
 MONK = ["f6ede4", "f3e7db", "f7ead0", "eadaba", "d7bd96", "a07e56", "825c43", "604134",
         "3a312a", "292420"]  # Monk Skin Tone scale, MST-1 (lightest) to MST-10
 
@@ -166,7 +134,7 @@ def test_segment_view_outline_of_every_tone_is_the_half_coverage_outline(tone, w
     to within the pixels at exactly the boundary (IoU >= 0.97)."""
     rng = np.random.default_rng(int(tone, 16) % 1000)
     h, w = 360, 480
-    p = EngineParams()
+    p = EngineParams(skin_unmix_outline=True)
     wall_c = bgr(wall)
     model = _learn(np.full((h, w, 3), wall_c, np.float32), rng, p)
     H, W = h * SS, w * SS
