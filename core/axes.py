@@ -16,6 +16,7 @@ Functions here are pure: numpy only.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -36,6 +37,12 @@ MIN_PLANE_ANGLE_DEG = 8.0
 #: A view whose plane is farther than this from the others' axis (degrees,
 #: measured as the angle between the plane and the axis) is rejected.
 MAX_PLANE_RESIDUAL_DEG = 4.0
+#: Consistent subsets of views whose axis is farther than this from the chord
+#: between the segment's joint centres are passed over when others are not
+#: (degrees): the chord's own error is a few degrees (a centre's along-limb
+#: error of 2-3 cm over a 25-30 cm segment), a wrong subset's tens (phantom
+#: motion frame 133: 22).
+PRIOR_TOL_DEG = 10.0
 
 
 @dataclass(frozen=True)
@@ -117,7 +124,11 @@ def _plane_residual_deg(
     return math.degrees(max(math.asin(min(ang_dir, 1.0)), math.atan2(dist, depth)))
 
 
-def segment_axis(cameras: Sequence[Camera], segments: Mapping[str, NDArray]) -> Axis3D | None:
+def segment_axis(
+    cameras: Sequence[Camera],
+    segments: Mapping[str, NDArray],
+    prior: NDArray | None = None,
+) -> Axis3D | None:
     """The 3D axis of a limb segment from its medial-line pieces in several views.
 
     Parameters
@@ -125,13 +136,27 @@ def segment_axis(cameras: Sequence[Camera], segments: Mapping[str, NDArray]) -> 
     cameras : sequence of Camera
     segments : mapping of camera name to (N, 2) medial points (distorted pixels)
         Already trimmed to the segment's central part.
+    prior : (3,) array, optional
+        An independent estimate of the direction (the chord between the
+        segment's two triangulated joint centres) that rules out consistent
+        subsets of views far from it.
 
     Returns
     -------
     Axis3D or None
-        None with fewer than two usable, non-parallel views.  The worst view is
-        dropped while its plane disagrees with the axis by more than
-        :data:`MAX_PLANE_RESIDUAL_DEG` and three or more views remain.
+        None with fewer than two usable, non-parallel views.  With three or
+        more views the axis is that of the largest subset of views whose
+        planes all lie within :data:`MAX_PLANE_RESIDUAL_DEG` of their common
+        axis; among subsets of that size the most consistent one (smallest
+        worst residual) within :data:`PRIOR_TOL_DEG` of ``prior``, if any is.
+        Dropping the worst view of the least-squares axis instead fails when
+        one bad view pulls the axis towards itself: a good view then looks
+        worst and goes (phantom motion frame 133: the forearm axis of cam1-3
+        was 22 degrees off, that of cam0, 1, 3 0.6).  Two views whose planes
+        nearly coincide make any third view look consistent, so residuals
+        alone cannot tell cam0, 1, 3 from cam1, 2, 3 there; the chord between
+        the joint centres can.  When no three views agree, the worst view is
+        dropped until two are left.
     """
     planes: dict[str, tuple[NDArray, float]] = {}
     for cam in cameras:
@@ -142,24 +167,53 @@ def segment_axis(cameras: Sequence[Camera], segments: Mapping[str, NDArray]) -> 
         if fit is None:
             continue
         planes[cam.name] = backproject_line(cam, fit[0])
-    by_name = {c.name: c for c in cameras}
-    while len(planes) >= 2:
-        names = list(planes)
-        line = intersect_planes(
-            np.array([planes[n][0] for n in names]), np.array([planes[n][1] for n in names])
-        )
-        if line is None:
+    centres = {c.name: c.centre for c in cameras}
+    for size in range(len(planes), 2, -1):
+        fits = [
+            fit
+            for names in itertools.combinations(planes, size)
+            if (fit := _subset_axis(planes, centres, names)) is not None
+            and fit[0] <= MAX_PLANE_RESIDUAL_DEG
+        ]
+        if prior is not None:
+            near = [f for f in fits if _angle_deg(f[1].direction, prior) <= PRIOR_TOL_DEG]
+            fits = near or fits
+        if fits:
+            return min(fits, key=lambda f: f[0])[1]
+    names = tuple(planes)
+    while len(names) >= 2:
+        fit = _subset_axis(planes, centres, names, worst=True)
+        if fit is None:
             return None
-        point, direction = line
-        res = {
-            n: _plane_residual_deg(*planes[n], point, direction, by_name[n].centre) for n in names
-        }
-        worst = max(res, key=res.get)
-        if res[worst] > MAX_PLANE_RESIDUAL_DEG and len(planes) >= 3:
-            del planes[worst]
-            continue
-        return Axis3D(point, direction, tuple(names))
+        if len(names) == 2:
+            return fit[1]
+        names = tuple(n for n in names if n != fit[2])
     return None
+
+
+def _angle_deg(a: NDArray, b: NDArray) -> float:
+    """Angle between two lines' directions (degrees, 0-90)."""
+    c = abs(float(a @ b)) / max(float(np.linalg.norm(a) * np.linalg.norm(b)), 1e-12)
+    return math.degrees(math.acos(min(c, 1.0)))
+
+
+def _subset_axis(
+    planes: Mapping[str, tuple[NDArray, float]],
+    centres: Mapping[str, NDArray],
+    names: Sequence[str],
+    worst: bool = False,
+) -> tuple:
+    """``(worst residual, Axis3D)`` of the views ``names`` (+ the worst view's name), or None."""
+    line = intersect_planes(
+        np.array([planes[n][0] for n in names]), np.array([planes[n][1] for n in names])
+    )
+    if line is None:
+        return None
+    point, direction = line
+    res = {n: _plane_residual_deg(*planes[n], point, direction, centres[n]) for n in names}
+    name = max(res, key=res.get)
+    axis = Axis3D(point, direction, tuple(names))
+    return (res[name], axis, name) if worst else (res[name], axis)
 
 
 def split_medial(

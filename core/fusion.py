@@ -687,7 +687,8 @@ class FrameFusion:
 
         Each view's medial line is cut at the projection of ``centres["elbow"]``
         (or, without one, at the view's own 2D elbow), the shoulder and wrist
-        ends likewise.
+        ends likewise.  The chords between the centres choose among the
+        views that agree on an axis (:func:`.axes.segment_axis`).
         """
         upper_parts: dict[str, NDArray] = {}
         fore_parts: dict[str, NDArray] = {}
@@ -708,7 +709,18 @@ class FrameFusion:
             if f is not None:
                 fore_parts[cam.name] = f
         cams = list(self.rig)
-        return segment_axis(cams, upper_parts), segment_axis(cams, fore_parts)
+
+        def chord(a: str, b: str) -> NDArray | None:
+            pa, pb = centres.get(a), centres.get(b)
+            if pa is None or pb is None or not np.all(np.isfinite(pa) & np.isfinite(pb)):
+                return None
+            d = np.asarray(pb, float) - np.asarray(pa, float)
+            return d if np.linalg.norm(d) > 0 else None
+
+        return (
+            segment_axis(cams, upper_parts, chord("shoulder", "elbow")),
+            segment_axis(cams, fore_parts, chord("elbow", "wrist")),
+        )
 
     def _refine_with_axes(
         self, observations: Mapping[str, ViewObservation], ellipses: dict[str, JointEllipse | None]

@@ -66,17 +66,44 @@ def test_limb_axis_from_three_views(rig):
     assert axis is not None and set(axis.views) == {"a", "b", "c"}
     assert abs(axis.direction @ d) == pytest.approx(1.0, abs=1e-9)
     assert np.linalg.norm(axis.project(p0) - p0) < 1e-9
-    # one view contradicting the others: the rule drops the view farthest from the common
-    # fit (on phantom sessions it beat leave-one-out selection, though least squares can
-    # make a good view look worst)
+    # one view contradicting the others: the three that agree define the axis, exactly
     four = list(rig) + [_look_at("d", [1.5, 2.4, 2.4], [0.2, 0.2, 1.4])]
     segments["d"] = four[3].project(X)
     bad = dict(segments, c=segments["c"] + np.array([0.0, 150.0]))
     axis2 = segment_axis(four, bad)
-    assert axis2 is not None and len(axis2.views) == 3
-    # a sideways shift of one view's line moves its plane about the axis direction, so the
-    # direction (what the angles use) survives even when the rule drops a good view instead
-    assert abs(axis2.direction @ d) == pytest.approx(1.0, abs=1e-3)
+    assert axis2 is not None and set(axis2.views) == {"a", "b", "d"}
+    assert abs(axis2.direction @ d) == pytest.approx(1.0, abs=1e-9)
+
+
+def _rotated(pts: np.ndarray, deg: float) -> np.ndarray:
+    """Image points turned by ``deg`` about their mean (a view's wrongly angled medial line)."""
+    t = math.radians(deg)
+    R = np.array([[math.cos(t), -math.sin(t)], [math.sin(t), math.cos(t)]])
+    m = pts.mean(axis=0)
+    return (pts - m) @ R.T + m
+
+
+def test_limb_axis_chord_settles_what_coinciding_planes_cannot(rig):
+    # Views a and e see the axis in the same plane (e's centre lies in the plane of the
+    # axis and a's centre), so a and e agree with any third view: {a, e, b} and {a, e, c}
+    # are both consistent although c's line is turned by 12 degrees.  Residuals cannot
+    # tell them apart; the chord between the joint centres, a few degrees off, can.
+    p0, d = np.array([0.2, 0.1, 1.3]), np.array([0.6, 0.3, 0.74])
+    d /= np.linalg.norm(d)
+    X = p0 + np.linspace(0.05, 0.25, 30)[:, None] * d
+    a = rig["a"]
+    e_centre = a.centre + 0.9 * d + 0.3 * (a.centre - p0)
+    views = [a, rig["b"], rig["c"], _look_at("e", e_centre, p0 + 0.15 * d)]
+    segments = {cam.name: cam.project(X) for cam in views}
+    segments["c"] = _rotated(segments["c"], 12.0)
+    near = np.cross(d, [0.0, 0.0, 1.0])
+    prior = d + math.tan(math.radians(3.0)) * near / np.linalg.norm(near)
+    axis = segment_axis(views, segments, prior)
+    assert axis is not None and set(axis.views) == {"a", "b", "e"}
+    assert abs(axis.direction @ d) == pytest.approx(1.0, abs=1e-9)
+    # without the chord the choice between the two consistent triples is arbitrary
+    plain = segment_axis(views, segments)
+    assert plain is not None and len(plain.views) == 3 and {"a", "e"} <= set(plain.views)
 
 
 def test_axes_meet_at_the_elbow(rig):
