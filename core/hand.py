@@ -115,7 +115,8 @@ def palm_axis(
                 pts.append(cp)
         if len(cams) < MIN_VIEWS:
             continue
-        palm, _, _ = original_ellipse_multi(cams, pts, p, a)
+        # only the section's axes and flatness vote: its centre's bias correction is skipped
+        palm, _, _ = original_ellipse_multi(cams, pts, p, a, bias=False)
         if palm is None or palm.a > PALM_MAX_WIDTH_RATIO * wrist.a:
             continue
         total += vote(palm.major, palm)

@@ -305,7 +305,7 @@ def _tangent_lines_in_plane(
         return np.empty((0, 3)), np.empty((0, 7))
     origins, dirs, focal = [], [], []
     for cam, p in zip(cams, pts, strict=True):
-        o, d = cam.rays(p)
+        o, d = _rays(cam, p)
         origins.append(np.broadcast_to(o, d.shape))
         dirs.append(d)
         focal.append(np.full(len(d), 0.5 * (cam.K[0, 0] + cam.K[1, 1])))
@@ -323,6 +323,30 @@ def _tangent_lines_in_plane(
     px_per_m = f / np.linalg.norm(rel, axis=1)
     rays = np.column_stack([q, rel @ normal, u, d_n, px_per_m])
     return lines, rays
+
+
+#: Silhouette rays of recent contour points by camera and exact pixels: the fusion
+#: fits a joint's plane several times a frame (passes, re-measured points, palm
+#: sections share none), always from the same rays.
+_RAYS_MEMO: OrderedDict = OrderedDict()
+_RAYS_MEMO_SIZE = 64
+
+
+def _rays(cam: Camera, p: NDArray) -> tuple[NDArray, NDArray]:
+    """``cam.rays(p)``, remembered (read-only arrays: callers copy before changing them)."""
+    arr = np.ascontiguousarray(p, dtype=np.float64)
+    key = (id(cam), arr.shape, arr.tobytes())
+    hit = _RAYS_MEMO.get(key)
+    if hit is not None:
+        _RAYS_MEMO.move_to_end(key)
+        return hit[1]
+    o, d = cam.rays(arr)
+    o.setflags(write=False)
+    d.setflags(write=False)
+    _RAYS_MEMO[key] = (cam, (o, d))  # the camera stays alive: its id stays its own
+    if len(_RAYS_MEMO) > _RAYS_MEMO_SIZE:
+        _RAYS_MEMO.popitem(last=False)
+    return o, d
 
 
 def tangent_direction_condition(lines: NDArray) -> float:
@@ -348,6 +372,8 @@ def original_ellipse_multi(
     centre: NDArray,
     normal: NDArray,
     robust_px: float | None = None,
+    *,
+    bias: bool = True,
 ) -> tuple[JointEllipse | None, str, float]:
     """Original ellipse tangent to every view's silhouette planes (the ``"multi"`` method).
 
@@ -370,24 +396,29 @@ def original_ellipse_multi(
         Scale of a soft-L1 loss on the tangency residuals, in pixels of each
         line's view (residuals are weighted by ``f / distance``); None for
         plain least squares.
+    bias : bool
+        Correct the centre for the midpoints' perspective bias along the
+        normal; without it the centre stays in the plane through ``centre``
+        (callers that use only the axes and semi-axes, which the correction
+        keeps, skip its cost).
 
     Returns
     -------
     ellipse : JointEllipse or None
         Centre = ``centre`` moved within the plane to the fitted centre and
-        along the normal by minus the midpoints' predicted bias (see
-        :func:`_midpoint_bias`).
+        (with ``bias``) along the normal by minus the midpoints' predicted
+        bias (see :func:`_midpoint_bias`).
     reason : str
         Empty on success.
     condition : float
         :func:`tangent_direction_condition` of the lines (shape reliability).
     """
-    key = _memo_key(cams, pts, centre, normal, robust_px)
+    key = (*_memo_key(cams, pts, centre, normal, robust_px), bias)
     hit = _MULTI_MEMO.get(key)
     if hit is not None:
         _MULTI_MEMO.move_to_end(key)
         return hit[1]
-    out = _original_ellipse_multi(cams, pts, centre, normal, robust_px)
+    out = _original_ellipse_multi(cams, pts, centre, normal, robust_px, bias)
     _MULTI_MEMO[key] = (tuple(cams), out)  # the cameras stay alive: their ids stay theirs
     if len(_MULTI_MEMO) > _MULTI_MEMO_SIZE:
         _MULTI_MEMO.popitem(last=False)
@@ -417,6 +448,7 @@ def _original_ellipse_multi(
     centre: NDArray,
     normal: NDArray,
     robust_px: float | None,
+    bias: bool = True,
 ) -> tuple[JointEllipse | None, str, float]:
     lines, rays = _tangent_lines_in_plane(cams, pts, centre, normal)
     if len(lines) < 5:
@@ -431,6 +463,8 @@ def _original_ellipse_multi(
         return None, f"original ellipse: {fit.reason} (shape condition {cond:.0f})", cond
     first = _to_joint_ellipse(fit.ellipse, centre, normal)
     est, last = first, 0.0
+    if not bias:  # built as the corrected one is (its major normalised once more), in the plane
+        return JointEllipse(first.centre, normal, first.major, first.a, first.b), "", cond
     for _ in range(3):  # fixed point: the bias of the section where it really is
         bias = _midpoint_bias(cams, est)
         if not np.isfinite(bias):

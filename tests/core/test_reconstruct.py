@@ -475,3 +475,35 @@ def test_multi_fit_is_reused_only_for_identical_inputs():
     plain = original_ellipse_multi(cams, p, e.centre, e.normal, None)
     assert plain[0] is not first[0]
     assert errors(first[0], e)["a"] < 2e-3 and errors(plain[0], e)["a"] < 2e-3
+
+
+def test_multi_without_bias_correction_keeps_axes_and_plane():
+    """``bias=False`` (palm sections) gives the same axes and semi-axes, centred in the plane."""
+    rig, arm = make_rig(), make_arm()
+    pts = contour_points(rig, arm, noise_px=0.3, seed=5)
+    X, _, _ = joint_centres(rig, pts)
+    for i, j in enumerate(JOINTS):
+        e = arm[j]
+        cams, p = list(rig), [pts[j][n] for n in rig.names]
+        full, why, cond = original_ellipse_multi(cams, p, X[i], e.normal)
+        flat, why2, cond2 = original_ellipse_multi(cams, p, X[i], e.normal, bias=False)
+        assert why == why2 == "" and cond == cond2
+        assert flat is not full  # remembered apart
+        assert np.array_equal(flat.major, full.major) and (flat.a, flat.b) == (full.a, full.b)
+        assert abs((flat.centre - X[i]) @ e.normal) < 1e-12  # in the plane through X
+        assert abs((full.centre - X[i]) @ e.normal) > 1e-6  # the correction moved it
+
+
+def test_remembered_rays_equal_the_cameras_rays():
+    """The fusion's ray memo returns exactly ``Camera.rays``, read-only, per camera."""
+    from limbscope.core.reconstruct import _rays
+
+    rig = make_rig()
+    p = np.array([[300.5, 200.25], [320.0, 260.75]])
+    for cam in rig:
+        o, d = _rays(cam, p)
+        o2, d2 = cam.rays(p)
+        assert np.array_equal(o, o2) and np.array_equal(d, d2)
+        assert _rays(cam, p.copy())[1] is d and not d.flags.writeable
+    a, b = list(rig)[:2]
+    assert not np.array_equal(_rays(a, p)[1], _rays(b, p)[1])
