@@ -25,7 +25,8 @@ perpendicular-intersection steps need.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections import deque
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -394,8 +395,15 @@ def thin_silhouette(mask: NDArray, params: EngineParams | None = None) -> Thinne
     if w == 0 or h == 0:
         return None
     pad = 2
+    inner = _binary(mask[y : y + h, x : x + w])
+    key = (inner.shape, float(p.medial_target_radius_px))
+    for k, seen, t in _THINNED:
+        if k == key and np.array_equal(seen, inner):
+            # the same silhouette again (split_limbs, then medial_line): its thinning
+            # depends only on these pixels, not on where the box lies
+            return replace(t, box=(x, y, w, h))
     crop = np.zeros((h + 2 * pad, w + 2 * pad), np.uint8)
-    crop[pad:-pad, pad:-pad] = _binary(mask[y : y + h, x : x + w])
+    crop[pad:-pad, pad:-pad] = inner
     dt = cv2.distanceTransform(crop, cv2.DIST_L2, 3)
     f = max(1, int(float(dt.max()) / p.medial_target_radius_px))
     small = crop
@@ -407,7 +415,17 @@ def thin_silhouette(mask: NDArray, params: EngineParams | None = None) -> Thinne
         )
     # smoothing of the input (thesis 4.6.4) before the skeleton
     small = cv2.compare(cv2.GaussianBlur(small, (5, 5), 1.0), 127, cv2.CMP_GT)
-    return Thinned((x, y, w, h), pad, crop, dt, f, small, zhang_suen(small))
+    t = Thinned((x, y, w, h), pad, crop, dt, f, small, zhang_suen(small))
+    for arr in (crop, dt, small, t.skeleton, inner):
+        arr.setflags(write=False)  # shared by every caller that thins the same pixels
+    _THINNED.appendleft((key, inner, t))
+    return t
+
+
+#: The last few thinnings by their exact pixels: each frame's arm is thinned by
+#: :func:`limbscope.core.segment.split_limbs` and again by :func:`medial_line`
+#: (a worker runs several cameras in turn, so a few are kept).
+_THINNED: deque = deque(maxlen=8)
 
 
 def medial_line(mask: NDArray, params: EngineParams | None = None) -> MedialLine:

@@ -138,3 +138,29 @@ def test_skeleton_nodes_by_crossing_number():
     assert len(xs) == np.count_nonzero(stair) and (g != g.T).nnz == 0
     deg = np.diff(g.indptr)
     assert deg.max() >= 3  # staircase steps: the neighbour count would call them junctions
+
+
+def test_thinning_is_reused_for_the_same_pixels_anywhere_in_the_image():
+    """split_limbs and medial_line thin the same arm: the second call reuses the first's
+    work (read-only), shifted to its own box; any other pixels are thinned afresh."""
+    from limbscope.core import medial
+
+    mask = np.zeros((120, 160), np.uint8)
+    cv2.line(mask, (20, 30), (130, 90), 255, 11)
+    medial._THINNED.clear()
+    first = medial.thin_silhouette(mask)
+    crop = mask[20:110, 10:145].copy()  # the same silhouette in a smaller image
+    again = medial.thin_silhouette(crop)
+    assert again.skeleton is first.skeleton and not again.skeleton.flags.writeable
+    assert again.box == (first.box[0] - 10, first.box[1] - 20, *first.box[2:])
+    medial._THINNED.clear()
+    fresh = medial.thin_silhouette(crop)
+    assert fresh.skeleton is not first.skeleton
+    for name in ("crop", "dt", "small", "skeleton"):
+        assert np.array_equal(getattr(fresh, name), getattr(again, name))
+    assert fresh.box == again.box
+    other = mask.copy()
+    other[60, 75] = 0  # one pixel differs: thinned again
+    assert medial.thin_silhouette(other).skeleton is not first.skeleton
+    np.testing.assert_allclose(medial_line(crop).points + [10, 20], medial_line(mask).points,
+                               rtol=0, atol=1e-9)
