@@ -589,6 +589,167 @@ def _levenberg_marquardt(evaluate, p0: NDArray, f_scale: float | None, max_nfev:
     return _Solution(p, cost)
 
 
+def _tangent_rows(lines: NDArray, w: NDArray | None) -> list[tuple[float, float, float, float]]:
+    """Lines ``(L, 3)`` and their weights as Python floats for :func:`_lm_tangents`."""
+    ws = [1.0] * len(lines) if w is None else w.tolist()
+    return [(nx, ny, c, wi) for (nx, ny, c), wi in zip(lines.tolist(), ws, strict=True)]
+
+
+def _tangent_eval(p: list[float], rows: list[tuple[float, float, float, float]]):
+    """Weighted tangent residuals and Jacobian rows (one row of :func:`_residuals_jacobian_batch`
+    for lines only), in Python floats; None where they are not finite.
+
+    Small problems (a few to a few dozen lines, five parameters): the arithmetic of
+    the array version with no per-operation array overhead, about ten times faster.
+    """
+    cx, cy, la, lb, phi = p
+    if not math.isfinite(cx + cy + la + lb + phi):
+        return None
+    a2 = math.exp(2 * min(max(la, -30.0), 30.0))
+    b2 = math.exp(2 * min(max(lb, -30.0), 30.0))
+    c, s = math.cos(phi), math.sin(phi)
+    ab = a2 - b2
+    r, J = [], []
+    for nx, ny, cc, wi in rows:
+        d = nx * cx + ny * cy + cc
+        nu, nv = nx * c + ny * s, -nx * s + ny * c
+        h = math.sqrt(a2 * nu * nu + b2 * nv * nv)
+        if not h >= 1e-300:
+            h = 1e-300
+        sd = wi if d >= 0 else -wi
+        r.append(wi * (abs(d) - h))
+        k = -wi / h
+        J.append((sd * nx, sd * ny, k * a2 * nu * nu, k * b2 * nv * nv, k * ab * nu * nv))
+    if not all(map(math.isfinite, r)):
+        return None
+    return r, J
+
+
+def _cholesky_solve(A: list[list[float]], b: list[float]) -> list[float] | None:
+    """Solve ``A x = b`` for a small symmetric positive definite ``A`` (None if it is not)."""
+    n = len(b)
+    L = [[0.0] * n for _ in range(n)]
+    for i in range(n):
+        Li = L[i]
+        for j in range(i + 1):
+            Lj = L[j]
+            acc = A[i][j]
+            for k in range(j):
+                acc -= Li[k] * Lj[k]
+            if i == j:
+                if not acc > 0.0 or not math.isfinite(acc):
+                    return None
+                Li[i] = math.sqrt(acc)
+            else:
+                Li[j] = acc / Lj[j]
+    y = [0.0] * n
+    for i in range(n):
+        acc = b[i]
+        Li = L[i]
+        for k in range(i):
+            acc -= Li[k] * y[k]
+        y[i] = acc / Li[i]
+    x = [0.0] * n
+    for i in range(n - 1, -1, -1):
+        acc = y[i]
+        for k in range(i + 1, n):
+            acc -= L[k][i] * x[k]
+        x[i] = acc / L[i][i]
+    return x
+
+
+def _lm_tangents(rows: list[tuple[float, float, float, float]], p0: NDArray,
+                 f_scale: float | None, max_nfev: int, tol: float) -> _Solution | None:
+    """:func:`_levenberg_marquardt` for tangent lines alone, in Python floats.
+
+    The same cost, steps, damping and stopping rules; the residuals and
+    Jacobian of :func:`_tangent_eval` and a 5 x 5 elimination instead of array
+    operations, which dominate on problems this small (rounding differs from
+    the array version in the last bits only).
+    """
+    p = [float(v) for v in p0]
+    ev = _tangent_eval(p, rows)
+    if ev is None or not all(math.isfinite(v) for row in ev[1] for v in row):
+        return None
+    r, J = ev
+
+    def cost_of(r: list[float]) -> float:
+        if f_scale is None:
+            return 0.5 * sum(v * v for v in r)
+        f2 = f_scale * f_scale
+        return f2 * sum(math.sqrt(1.0 + v * v / f2) - 1.0 for v in r)
+
+    cost = cost_of(r)
+    nfev = 1
+    lam = 1e-3
+    rng = range(5)
+    while nfev < max_nfev:
+        if f_scale is None:
+            wh, wr = [1.0] * len(r), r
+        else:
+            ws = [1.0 / (1.0 + (v / f_scale) ** 2) for v in r]
+            wgs = [math.sqrt(v) for v in ws]
+            wh = [a * b for a, b in zip(ws, wgs, strict=True)]
+            wr = [a * b for a, b in zip(wgs, r, strict=True)]
+        h00 = h01 = h02 = h03 = h04 = h11 = h12 = h13 = h14 = 0.0
+        h22 = h23 = h24 = h33 = h34 = h44 = g0 = g1 = g2 = g3 = g4 = 0.0
+        for (j0, j1, j2, j3, j4), hn, rn in zip(J, wh, wr, strict=True):
+            g0 += j0 * rn
+            g1 += j1 * rn
+            g2 += j2 * rn
+            g3 += j3 * rn
+            g4 += j4 * rn
+            k0, k1, k2, k3 = j0 * hn, j1 * hn, j2 * hn, j3 * hn
+            h00 += k0 * j0
+            h01 += k0 * j1
+            h02 += k0 * j2
+            h03 += k0 * j3
+            h04 += k0 * j4
+            h11 += k1 * j1
+            h12 += k1 * j2
+            h13 += k1 * j3
+            h14 += k1 * j4
+            h22 += k2 * j2
+            h23 += k2 * j3
+            h24 += k2 * j4
+            h33 += k3 * j3
+            h34 += k3 * j4
+            h44 += j4 * hn * j4
+        H = [[h00, h01, h02, h03, h04], [h01, h11, h12, h13, h14], [h02, h12, h22, h23, h24],
+             [h03, h13, h23, h33, h34], [h04, h14, h24, h34, h44]]
+        g = [g0, g1, g2, g3, g4]
+        d = [H[i][i] for i in rng]
+        floor = 1e-12 * max(max(d), 1e-300)
+        d = [v if v > floor else floor for v in d]
+        if max(abs(g[i]) / math.sqrt(d[i]) for i in rng) <= tol * max(math.sqrt(2 * cost), 1e-300):
+            break  # the gradient vanishes relative to the residuals
+        while True:
+            A = [row[:] for row in H]
+            for i in rng:
+                A[i][i] += lam * d[i]
+            step = _cholesky_solve(A, [-v for v in g])
+            if step is not None and all(math.isfinite(v) for v in step):
+                p_new = [a + b for a, b in zip(p, step, strict=True)]
+                ev = _tangent_eval(p_new, rows)
+                nfev += 1
+                cost_new = cost_of(ev[0]) if ev is not None else math.nan
+                if cost_new <= cost:
+                    break
+                if nfev >= max_nfev:
+                    return _Solution(np.array(p), cost)
+            lam *= 10.0
+            if lam > 1e16:
+                return _Solution(np.array(p), cost)  # no step lowers the cost: a minimum
+        small_step = math.sqrt(sum(v * v for v in step)) <= tol * (
+            math.sqrt(sum(v * v for v in p)) + tol)
+        small_gain = cost - cost_new <= tol * cost
+        p, (r, J), cost = p_new, ev, cost_new
+        lam = max(lam / 10.0, 1e-12)
+        if small_step or small_gain or cost == 0.0 or not _proper(np.array(p)):
+            break  # converged, exact, or degenerating
+    return _Solution(np.array(p), cost)
+
+
 def _coarse_batch(evaluate_batch, P0: NDArray, f_scale: float | None, max_nfev: int,
                   tol: float) -> tuple[NDArray, NDArray]:
     """A few Levenberg-Marquardt iterations from K starts at once (the multi-start screen).
@@ -772,9 +933,14 @@ def fit_ellipse_constraints(
         return evaluate_once(p)[1]
 
     method = "lm" if loss == "linear" else "trf"
+    rows = _tangent_rows(lu, w) if len(u) == 0 else None
 
     def solve(p0: NDArray, nfev: int, tol: float):
-        if loss in ("linear", "soft_l1"):  # the fits' own small solver (same cost)
+        if loss in ("linear", "soft_l1") and rows is not None:  # tangent lines alone
+            sol = _lm_tangents(rows, p0, None if loss == "linear" else f_scale / s, nfev, tol)
+            if sol is None:
+                return None
+        elif loss in ("linear", "soft_l1"):  # the fits' own small solver (same cost)
             sol = _levenberg_marquardt(evaluate, p0, None if loss == "linear" else f_scale / s,
                                        nfev, tol)
             if sol is None:
