@@ -101,3 +101,22 @@ def test_with_palm_axis_turns_only_the_axis():
     assert turned.normal == pytest.approx(w.normal)
     assert (turned.a, turned.b) == (w.a, w.b)
     assert with_palm_axis(w, AXIS) is w  # no direction in the plane: unchanged
+
+
+def test_contour_points_many_equals_contour_points_at(rig):
+    """The palm's batched crossings are exactly the per-point ones (hits, misses, NaN)."""
+    from limbscope.core.hand import contour_points_many
+    from limbscope.core.joints2d import contour_points_at
+
+    rng = np.random.default_rng(7)
+    for obs in _observations(rig).values():
+        xs = obs.medial[rng.integers(0, len(obs.medial), 12)] + rng.normal(0, 12, (12, 2))
+        xs[3] = np.nan
+        xs[5] = obs.medial[0]  # the line's end: no pair
+        many = contour_points_many(obs, xs, 15.0)
+        ones = [contour_points_at(obs, x, 15.0) for x in xs]
+        assert [m is None for m in many] == [o is None for o in ones]
+        assert any(o is not None for o in ones) and any(o is None for o in ones)
+        for m, o in zip(many, ones, strict=True):
+            if o is not None:
+                assert np.array_equal(m, o)
