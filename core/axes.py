@@ -43,6 +43,10 @@ MAX_PLANE_RESIDUAL_DEG = 4.0
 #: error of 2-3 cm over a 25-30 cm segment), a wrong subset's tens (phantom
 #: motion frame 133: 22).
 PRIOR_TOL_DEG = 10.0
+#: ... or that passes farther than this from either joint centre (metres):
+#: about a limb's diameter, within which the axis must cross the joint's
+#: cross-section.
+PRIOR_MISS_M = 0.08
 
 
 @dataclass(frozen=True)
@@ -127,7 +131,7 @@ def _plane_residual_deg(
 def segment_axis(
     cameras: Sequence[Camera],
     segments: Mapping[str, NDArray],
-    prior: NDArray | None = None,
+    prior: tuple[NDArray, NDArray] | None = None,
 ) -> Axis3D | None:
     """The 3D axis of a limb segment from its medial-line pieces in several views.
 
@@ -136,10 +140,10 @@ def segment_axis(
     cameras : sequence of Camera
     segments : mapping of camera name to (N, 2) medial points (distorted pixels)
         Already trimmed to the segment's central part.
-    prior : (3,) array, optional
-        An independent estimate of the direction (the chord between the
-        segment's two triangulated joint centres) that rules out consistent
-        subsets of views far from it.
+    prior : pair of (3,) arrays, optional
+        The segment's two triangulated joint centres: an independent estimate
+        of the axis (their chord) that rules out consistent subsets of views
+        whose axis is far from it in direction or position.
 
     Returns
     -------
@@ -148,7 +152,8 @@ def segment_axis(
         more views the axis is that of the largest subset of views whose
         planes all lie within :data:`MAX_PLANE_RESIDUAL_DEG` of their common
         axis; among subsets of that size the most consistent one (smallest
-        worst residual) within :data:`PRIOR_TOL_DEG` of ``prior``, if any is.
+        worst residual) near ``prior`` (within :data:`PRIOR_TOL_DEG` of its
+        direction and :data:`PRIOR_MISS_M` of both centres), if any is.
         Dropping the worst view of the least-squares axis instead fails when
         one bad view pulls the axis towards itself: a good view then looks
         worst and goes (phantom motion frame 133: the forearm axis of cam1-3
@@ -176,8 +181,7 @@ def segment_axis(
             and fit[0] <= MAX_PLANE_RESIDUAL_DEG
         ]
         if prior is not None:
-            near = [f for f in fits if _angle_deg(f[1].direction, prior) <= PRIOR_TOL_DEG]
-            fits = near or fits
+            fits = [f for f in fits if _near(f[1], prior)] or fits
         if fits:
             return min(fits, key=lambda f: f[0])[1]
     names = tuple(planes)
@@ -189,6 +193,14 @@ def segment_axis(
             return fit[1]
         names = tuple(n for n in names if n != fit[2])
     return None
+
+
+def _near(axis: Axis3D, ends: tuple[NDArray, NDArray]) -> bool:
+    """Whether ``axis`` runs along the chord between ``ends`` (:data:`PRIOR_TOL_DEG`, :data:`PRIOR_MISS_M`)."""
+    a, b = (np.asarray(x, float) for x in ends)
+    return _angle_deg(axis.direction, b - a) <= PRIOR_TOL_DEG and max(
+        float(np.linalg.norm(axis.project(x) - x)) for x in (a, b)
+    ) <= PRIOR_MISS_M
 
 
 def _angle_deg(a: NDArray, b: NDArray) -> float:

@@ -38,7 +38,13 @@ from collections.abc import Mapping
 
 import numpy as np
 from limbscope.core.anatomy import JOINTS, JointEllipse
-from limbscope.core.axes import Axis3D, closest_point_between, segment_axis, split_medial
+from limbscope.core.axes import (
+    PRIOR_MISS_M,
+    Axis3D,
+    closest_point_between,
+    segment_axis,
+    split_medial,
+)
 from limbscope.core.camera import Rig, triangulate
 from limbscope.core.hand import palm_axis, with_palm_axis
 from limbscope.core.joints2d import ViewObservation, contour_points_at
@@ -124,6 +130,13 @@ def _circle_point(S: NDArray, W: NDArray, lu: float, lf: float, near: NDArray) -
     if n < 1e-9:
         return centre
     return centre + radius * off / n
+
+
+def _passes(axis: Axis3D, *centres: NDArray | None) -> bool:
+    """Whether ``axis`` runs within :data:`.axes.PRIOR_MISS_M` of every given centre."""
+    return all(
+        c is None or float(np.linalg.norm(axis.project(c) - c)) <= PRIOR_MISS_M for c in centres
+    )
 
 
 def _unit(v: NDArray) -> NDArray:
@@ -710,12 +723,12 @@ class FrameFusion:
                 fore_parts[cam.name] = f
         cams = list(self.rig)
 
-        def chord(a: str, b: str) -> NDArray | None:
+        def chord(a: str, b: str) -> tuple[NDArray, NDArray] | None:
             pa, pb = centres.get(a), centres.get(b)
             if pa is None or pb is None or not np.all(np.isfinite(pa) & np.isfinite(pb)):
                 return None
-            d = np.asarray(pb, float) - np.asarray(pa, float)
-            return d if np.linalg.norm(d) > 0 else None
+            pa, pb = np.asarray(pa, float), np.asarray(pb, float)
+            return (pa, pb) if np.linalg.norm(pb - pa) > 0 else None
 
         return (
             segment_axis(cams, upper_parts, chord("shoulder", "elbow")),
@@ -732,6 +745,10 @@ class FrameFusion:
         well conditioned), and the elbow ellipse's major axis becomes the
         hinge axis ``upper × fore`` (thesis Fig. 4.28: the epicondylar line).
         Cross-section planes are re-derived from the new centres (eq. 4.8).
+        An axis that misses one of its joints' measured centres by more than
+        :data:`.axes.PRIOR_MISS_M` (a limb's diameter) contradicts them, and
+        nothing is moved (phantom held pitch: an upper-arm axis of three views
+        would have moved the shoulder by 26 cm).
         """
         S, E, W = (ellipses[j] for j in JOINTS)
         if E is None:
@@ -739,7 +756,11 @@ class FrameFusion:
         upper, fore = self._axes(
             observations, {j: (None if e is None else e.centre) for j, e in ellipses.items()}
         )
-        if upper is None or fore is None:
+        centre = {j: (None if e is None else e.centre) for j, e in zip(JOINTS, (S, E, W))}
+        if upper is None or fore is None or not (
+            _passes(upper, centre["shoulder"], centre["elbow"])
+            and _passes(fore, centre["elbow"], centre["wrist"])
+        ):
             return ellipses
         e_new, bend = closest_point_between(upper, fore)
         bent = bend >= MIN_BEND_DEG and np.linalg.norm(e_new - E.centre) <= MAX_ELBOW_SHIFT_M

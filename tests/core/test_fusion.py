@@ -97,7 +97,8 @@ def test_limb_axis_chord_settles_what_coinciding_planes_cannot(rig):
     segments = {cam.name: cam.project(X) for cam in views}
     segments["c"] = _rotated(segments["c"], 12.0)
     near = np.cross(d, [0.0, 0.0, 1.0])
-    prior = d + math.tan(math.radians(3.0)) * near / np.linalg.norm(near)
+    chord = d + math.tan(math.radians(3.0)) * near / np.linalg.norm(near)
+    prior = (p0 + 0.01 * near, p0 + 0.01 * near + 0.25 * chord)  # joint centres 1 cm off
     axis = segment_axis(views, segments, prior)
     assert axis is not None and set(axis.views) == {"a", "b", "e"}
     assert abs(axis.direction @ d) == pytest.approx(1.0, abs=1e-9)
