@@ -38,13 +38,7 @@ from collections.abc import Mapping
 
 import numpy as np
 from limbscope.core.anatomy import JOINTS, JointEllipse
-from limbscope.core.axes import (
-    PRIOR_MISS_M,
-    Axis3D,
-    closest_point_between,
-    segment_axis,
-    split_medial,
-)
+from limbscope.core.axes import Axis3D, closest_point_between, segment_axis, split_medial
 from limbscope.core.camera import Rig, triangulate
 from limbscope.core.hand import palm_axis, with_palm_axis
 from limbscope.core.joints2d import ViewObservation, contour_points_at
@@ -130,13 +124,6 @@ def _circle_point(S: NDArray, W: NDArray, lu: float, lf: float, near: NDArray) -
     if n < 1e-9:
         return centre
     return centre + radius * off / n
-
-
-def _passes(axis: Axis3D, *centres: NDArray | None) -> bool:
-    """Whether ``axis`` runs within :data:`.axes.PRIOR_MISS_M` of every given centre."""
-    return all(
-        c is None or float(np.linalg.norm(axis.project(c) - c)) <= PRIOR_MISS_M for c in centres
-    )
 
 
 def _unit(v: NDArray) -> NDArray:
@@ -745,10 +732,6 @@ class FrameFusion:
         well conditioned), and the elbow ellipse's major axis becomes the
         hinge axis ``upper × fore`` (thesis Fig. 4.28: the epicondylar line).
         Cross-section planes are re-derived from the new centres (eq. 4.8).
-        An axis that misses one of its joints' measured centres by more than
-        :data:`.axes.PRIOR_MISS_M` (a limb's diameter) contradicts them, and
-        nothing is moved (phantom held pitch: an upper-arm axis of three views
-        would have moved the shoulder by 26 cm).
         """
         S, E, W = (ellipses[j] for j in JOINTS)
         if E is None:
@@ -756,11 +739,7 @@ class FrameFusion:
         upper, fore = self._axes(
             observations, {j: (None if e is None else e.centre) for j, e in ellipses.items()}
         )
-        centre = {j: (None if e is None else e.centre) for j, e in zip(JOINTS, (S, E, W))}
-        if upper is None or fore is None or not (
-            _passes(upper, centre["shoulder"], centre["elbow"])
-            and _passes(fore, centre["elbow"], centre["wrist"])
-        ):
+        if upper is None or fore is None:
             return ellipses
         e_new, bend = closest_point_between(upper, fore)
         bent = bend >= MIN_BEND_DEG and np.linalg.norm(e_new - E.centre) <= MAX_ELBOW_SHIFT_M
