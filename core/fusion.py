@@ -710,12 +710,12 @@ class FrameFusion:
                 fore_parts[cam.name] = f
         cams = list(self.rig)
 
-        def chord(a: str, b: str) -> NDArray | None:
+        def chord(a: str, b: str) -> tuple[NDArray, NDArray] | None:
             pa, pb = centres.get(a), centres.get(b)
             if pa is None or pb is None or not np.all(np.isfinite(pa) & np.isfinite(pb)):
                 return None
-            d = np.asarray(pb, float) - np.asarray(pa, float)
-            return d if np.linalg.norm(d) > 0 else None
+            pa, pb = np.asarray(pa, float), np.asarray(pb, float)
+            return (pa, pb) if np.linalg.norm(pb - pa) > 0 else None
 
         return (
             segment_axis(cams, upper_parts, chord("shoulder", "elbow")),
