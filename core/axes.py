@@ -186,7 +186,7 @@ def segment_axis(
             return min(fits, key=lambda f: f[0])[1]
     names = tuple(planes)
     while len(names) >= 2:
-        fit = _subset_axis(planes, centres, names, worst=True)
+        fit = _subset_axis(planes, centres, names)
         if fit is None:
             return None
         if len(names) == 2:
@@ -196,7 +196,10 @@ def segment_axis(
 
 
 def _near(axis: Axis3D, ends: tuple[NDArray, NDArray]) -> bool:
-    """Whether ``axis`` runs along the chord between ``ends`` (:data:`PRIOR_TOL_DEG`, :data:`PRIOR_MISS_M`)."""
+    """Whether ``axis`` runs along the chord between ``ends``.
+
+    Within :data:`PRIOR_TOL_DEG` of its direction and :data:`PRIOR_MISS_M` of both ends.
+    """
     a, b = (np.asarray(x, float) for x in ends)
     return _angle_deg(axis.direction, b - a) <= PRIOR_TOL_DEG and max(
         float(np.linalg.norm(axis.project(x) - x)) for x in (a, b)
@@ -213,9 +216,8 @@ def _subset_axis(
     planes: Mapping[str, tuple[NDArray, float]],
     centres: Mapping[str, NDArray],
     names: Sequence[str],
-    worst: bool = False,
-) -> tuple:
-    """``(worst residual, Axis3D)`` of the views ``names`` (+ the worst view's name), or None."""
+) -> tuple[float, Axis3D, str] | None:
+    """``(worst residual, axis, worst view)`` of the views ``names``, or None."""
     line = intersect_planes(
         np.array([planes[n][0] for n in names]), np.array([planes[n][1] for n in names])
     )
@@ -224,8 +226,7 @@ def _subset_axis(
     point, direction = line
     res = {n: _plane_residual_deg(*planes[n], point, direction, centres[n]) for n in names}
     name = max(res, key=res.get)
-    axis = Axis3D(point, direction, tuple(names))
-    return (res[name], axis, name) if worst else (res[name], axis)
+    return res[name], Axis3D(point, direction, tuple(names)), name
 
 
 def split_medial(

@@ -29,11 +29,11 @@ from collections.abc import Mapping, Sequence
 import numpy as np
 from limbscope.core.anatomy import JointEllipse
 from limbscope.core.camera import Rig
-from limbscope.core.joints2d import ViewObservation
+from limbscope.core.joints2d import ViewObservation, contour_points_many
 from limbscope.core.reconstruct import original_ellipse_multi
 from numpy.typing import NDArray
 
-__all__ = ["PALM_SECTIONS", "contour_points_many", "palm_axis", "with_palm_axis"]
+__all__ = ["PALM_SECTIONS", "palm_axis", "with_palm_axis"]
 
 #: Where the palm sections are taken, in forearm lengths (elbow to wrist centre)
 #: beyond the wrist centre.  An adult hand is about 0.7 forearm lengths long and
@@ -129,74 +129,6 @@ def palm_axis(
         return None
     theta = 0.5 * np.angle(total)
     return np.cos(theta) * u + np.sin(theta) * v, used
-
-
-def contour_points_many(
-    obs: ViewObservation, xs: NDArray, max_offset_px: float
-) -> list[NDArray | None]:
-    """:func:`~limbscope.core.joints2d.contour_points_at` of several image points at once.
-
-    The same arithmetic element by element (so the same points), with the
-    medial-line distances and the contour crossings of all the rays computed in
-    one pass over the view's medial line and contour.
-
-    Parameters
-    ----------
-    obs : ViewObservation
-    xs : (S, 2) array
-        Image points (distorted pixels); NaN rows give None.
-    max_offset_px : float
-
-    Returns
-    -------
-    list of (2, 2) arrays or None, one per row of ``xs``
-    """
-    med, con = obs.medial, obs.contour
-    out: list[NDArray | None] = [None] * len(xs)
-    if med.shape[0] < 5 or con.shape[0] < 8 or len(xs) == 0:
-        return out
-    m = med.shape[0]
-    dist = np.linalg.norm(med[None, :, :] - xs[:, None, :], axis=2)  # (S, M)
-    h = max(2, m // 40)
-    rows, origins, normals = [], [], []
-    for r, x in enumerate(xs):
-        if not np.all(np.isfinite(x)):
-            continue
-        i = int(np.argmin(dist[r]))
-        if dist[r, i] > max_offset_px or i in (0, m - 1):
-            continue
-        t = med[min(i + h, m - 1)] - med[max(i - h, 0)]
-        norm = np.linalg.norm(t)
-        if norm == 0:
-            continue
-        t /= norm
-        rows.append(r)
-        origins.append(med[i])
-        normals.append(np.array([-t[1], t[0]]))
-    if not rows:
-        return out
-    P, N = np.array(origins), np.array(normals)  # (R, 2)
-    a = con
-    e = con[(np.arange(len(con)) + 1) % len(con)] - a
-    den = N[:, :1] * e[None, :, 1] - N[:, 1:] * e[None, :, 0]  # (R, C)
-    ok = np.abs(den) > 1e-12
-    w0, w1 = a[None, :, 0] - P[:, :1], a[None, :, 1] - P[:, 1:]
-    safe = np.where(ok, den, 1)
-    lam = np.where(ok, (w0 * e[None, :, 1] - w1 * e[None, :, 0]) / safe, np.nan)
-    mu = np.where(ok, (w0 * N[:, 1:] - w1 * N[:, :1]) / safe, np.nan)
-    valid = ok & (mu >= 0) & (mu <= 1)
-    hits = []
-    for sign in (1, -1):
-        cand = np.where(valid & (sign * lam > 1e-9), sign * lam, np.inf)
-        hits.append((cand, np.argmin(cand, axis=1)))
-    for q, r in enumerate(rows):
-        ends = []
-        for sign, (cand, k) in zip((1, -1), hits, strict=True):
-            c = cand[q, k[q]]
-            ends.append(P[q] + sign * c * N[q] if np.isfinite(c) else None)
-        if ends[0] is not None and ends[1] is not None:
-            out[r] = np.array(ends)
-    return out
 
 
 def with_palm_axis(wrist: JointEllipse, axis: NDArray) -> JointEllipse:

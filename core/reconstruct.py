@@ -418,7 +418,7 @@ def original_ellipse_multi(
     if hit is not None:
         _MULTI_MEMO.move_to_end(key)
         return hit[1]
-    out = _original_ellipse_multi(cams, pts, centre, normal, robust_px, bias)
+    out = _original_ellipse_multi(cams, pts, centre, normal, robust_px, correct_bias=bias)
     _MULTI_MEMO[key] = (tuple(cams), out)  # the cameras stay alive: their ids stay theirs
     if len(_MULTI_MEMO) > _MULTI_MEMO_SIZE:
         _MULTI_MEMO.popitem(last=False)
@@ -448,7 +448,7 @@ def _original_ellipse_multi(
     centre: NDArray,
     normal: NDArray,
     robust_px: float | None,
-    bias: bool = True,
+    correct_bias: bool = True,
 ) -> tuple[JointEllipse | None, str, float]:
     lines, rays = _tangent_lines_in_plane(cams, pts, centre, normal)
     if len(lines) < 5:
@@ -463,7 +463,7 @@ def _original_ellipse_multi(
         return None, f"original ellipse: {fit.reason} (shape condition {cond:.0f})", cond
     first = _to_joint_ellipse(fit.ellipse, centre, normal)
     est, last = first, 0.0
-    if not bias:  # built as the corrected one is (its major normalised once more), in the plane
+    if not correct_bias:  # built as the corrected one is (major normalised again), in the plane
         return JointEllipse(first.centre, normal, first.major, first.a, first.b), "", cond
     for _ in range(3):  # fixed point: the bias of the section where it really is
         bias = _midpoint_bias(cams, est)

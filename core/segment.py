@@ -650,16 +650,7 @@ def recover_skin_outline(
         seed = cv2.morphologyEx(skin, cv2.MORPH_OPEN, _ellipse(px.open_px))
     else:
         seed = skin.copy()
-    n, labels, stats = _components(seed)
-    small = np.flatnonzero(stats[1:, cv2.CC_STAT_AREA] < px.min_component_px) + 1
-    if small.size > 16:
-        keep = np.full(n, 255, np.uint8)
-        keep[0] = 0
-        keep[small] = 0
-        seed = keep[labels]
-    for i in small if small.size <= 16 else ():  # a few specks: clear them in their boxes
-        x, y, bw, bh = (int(v) for v in stats[i, :4])
-        seed[y : y + bh, x : x + bw][labels[y : y + bh, x : x + bw] == i] = 0
+    seed = _without_small(seed, px.min_component_px)
     near = cv2.dilate(seed, _ellipse(k))
     cand = cv2.bitwise_and(cv2.subtract(candidates, skin), near)
     nz = cv2.findNonZero(cand)
@@ -752,14 +743,18 @@ def clean_mask(
         m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _ellipse(px.open_px))
     if px.close_px > 1:
         m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, _ellipse(px.close_px))
-    m = fill_holes(m)
+    return _without_small(fill_holes(m), px.min_component_px)
+
+
+def _without_small(m: NDArray, min_px: int) -> NDArray:
+    """``m`` (0/255, changed in place) without its components smaller than ``min_px``."""
     n, labels, stats = _components(m)
-    keep = stats[:, cv2.CC_STAT_AREA] >= px.min_component_px
+    keep = stats[:, cv2.CC_STAT_AREA] >= min_px
     keep[0] = False
     drop = np.flatnonzero(~keep[1:]) + 1
     if drop.size > 16:
-        m = np.where(keep, 255, 0).astype(np.uint8)[labels]
-    for i in drop if drop.size <= 16 else ():  # a few specks: clear them in their boxes
+        return np.where(keep, 255, 0).astype(np.uint8)[labels]
+    for i in drop:  # a few specks: clear them in their boxes
         x, y, w, h = (int(v) for v in stats[i, :4])
         m[y : y + h, x : x + w][labels[y : y + h, x : x + w] == i] = 0
     return m

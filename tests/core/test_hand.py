@@ -105,8 +105,7 @@ def test_with_palm_axis_turns_only_the_axis():
 
 def test_contour_points_many_equals_contour_points_at(rig):
     """The palm's batched crossings are exactly the per-point ones (hits, misses, NaN)."""
-    from limbscope.core.hand import contour_points_many
-    from limbscope.core.joints2d import contour_points_at
+    from limbscope.core.joints2d import contour_points_at, contour_points_many
 
     rng = np.random.default_rng(7)
     for obs in _observations(rig).values():
