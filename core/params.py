@@ -209,6 +209,10 @@ class EngineParams:
     head_radius_ratio: float = 1.2
     head_half_width_scale: float = 1.5
     neck_length_scale: float = 1.8
+    # head
+    #: segment.remove_head: the trunk (head, neck, torso) is the part of the person this many
+    #: limb radii thick that holds its thickest point; the head is searched at its top
+    head_trunk_ratio: float = 1.0
     prediction_radius_frac: float = 0.15
     elbow_length_ratio: float = 0.56
     wrist_min_depth_frac: float = 0.12
@@ -245,6 +249,7 @@ class EngineParams:
             "head_radius_ratio",
             "head_half_width_scale",
             "neck_length_scale",
+            "head_trunk_ratio",
             "limb_branch_radii",
             "limb_turn_deg",
         )

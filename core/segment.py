@@ -713,6 +713,7 @@ def remove_head(
     params: EngineParams | None = None,
     image_size: tuple[int, int] | None = None,
     protect: NDArray | None = None,
+    avoid: NDArray | None = None,
 ) -> tuple[NDArray, tuple[NDArray, float] | None]:
     """Remove the head and neck from a skin mask (face and neck are skin too).
 
@@ -755,26 +756,48 @@ def remove_head(
     crop = np.zeros((sh + 2, sw + 2), np.uint8)
     crop[1:-1, 1:-1] = _shrink(body[y : y + h, x : x + w], sw, sh)
     # the raw foreground has holes (eyes, hair highlights): close and fill before measuring
-    k_close = p.scaled(image_size or skin.shape[::-1]).close_px // f | 1
-    crop = fill_holes(cv2.morphologyEx(crop, cv2.MORPH_CLOSE, _ellipse(k_close)))
+    k_close = p.scaled(image_size or skin.shape[::-1]).close_px
+    crop = fill_holes(cv2.morphologyEx(crop, cv2.MORPH_CLOSE, _ellipse(k_close // f | 1)))
     dt = cv2.distanceTransform(crop, cv2.DIST_L2, 3)[1:-1, 1:-1]
-    # the person's extent along "up" from its outline (cheaper than all pixels)
-    cs, _ = cv2.findContours(crop[1:-1, 1:-1], cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    sk = skin[y : y + h, x : x + w]
+    dts = cv2.distanceTransform(_shrink(sk, sw, sh), cv2.DIST_L2, 3)
+    ridge = (dts >= cv2.dilate(dts, np.ones((3, 3), np.uint8))) & (dts > 1.5 / f)
+    if not ridge.any():
+        return skin, None
+    limb_r = float(np.median(dts[ridge]))
+    # the trunk: the part of the person at least head_trunk_ratio limb radii thick that
+    # holds its thickest point (torso or head); the neck is thicker than a limb, a wrist
+    # thinner, so a raised hand (as thick as the head's lower bound) falls out of it
+    core = cv2.compare(dt, max(p.head_trunk_ratio * limb_r, 1.0), cv2.CMP_GE)
+    _, _, _, top = cv2.minMaxLoc(dt)
+    n, labels, _ = _components(core)
+    if n <= 1 or labels[top[1], top[0]] == 0:
+        return skin, None
+    trunk = cv2.compare(labels, int(labels[top[1], top[0]]), cv2.CMP_EQ)
+    r_t = int(math.ceil(p.head_trunk_ratio * limb_r))
+    trunk = cv2.bitwise_and(cv2.dilate(trunk, _ellipse(2 * r_t + 1)), crop[1:-1, 1:-1])
+    search = trunk
+    if avoid is not None:
+        # a hand held against the head joins the trunk and may top it: not where the arm was
+        gone = cv2.dilate(_shrink(avoid[y : y + h, x : x + w], sw, sh), _ellipse(2 * r_t + 1))
+        left = cv2.subtract(trunk, gone)
+        if cv2.countNonZero(left):
+            search = left
+    # the trunk's extent along "up" from its outline (cheaper than all pixels)
+    cs, _ = cv2.findContours(search, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     pts = np.vstack([c.reshape(-1, 2) for c in cs]).astype(float)
     height = pts @ up
     top_h = height.max() - p.head_top_frac * (height.max() - height.min())
     across_dir = np.array([-up[1], up[0]])
-    band = _band(sw, sh, up, across_dir, top_h, height.max() + 1)
+    band = cv2.bitwise_and(_band(sw, sh, up, across_dir, top_h, height.max() + 1), search)
     _, r_h, _, loc = cv2.minMaxLoc(dt, mask=band)
-    sk = skin[y : y + h, x : x + w]
-    dts = cv2.distanceTransform(_shrink(sk, sw, sh), cv2.DIST_L2, 3)
-    ridge = (dts >= cv2.dilate(dts, np.ones((3, 3), np.uint8))) & (dts > 1.5 / f)
-    if r_h <= 0 or not ridge.any() or r_h < p.head_radius_ratio * float(np.median(dts[ridge])):
+    if r_h <= 0 or r_h < p.head_radius_ratio * limb_r:
         return skin, None
     r_h *= f
     loc = (loc[0] * f + (f - 1) / 2, loc[1] * f + (f - 1) / 2)
     c = np.array(loc, float)
-    # the head-and-neck band: from above the head down to the neck base, +- half-width
+    # the head-and-neck band: from above the head down to the neck base, +- half-width,
+    # within the trunk (a hand raised over the head is not cut off), margin for the nose
     lo = float(c @ up) - p.neck_length_scale * r_h
     kill = _band(w, h, up, across_dir, lo, float(c @ up) + 4 * r_h)
     side = _band(
@@ -786,6 +809,11 @@ def remove_head(
         float(c @ across_dir) + p.head_half_width_scale * r_h,
     )
     kill = cv2.bitwise_and(kill, side)
+    near = cv2.dilate(trunk, _ellipse(k_close // f | 1))
+    near = cv2.resize(near, (sw * f, sh * f), interpolation=cv2.INTER_NEAREST)
+    if near.shape != (h, w):
+        near = cv2.copyMakeBorder(near, 0, h - near.shape[0], 0, w - near.shape[1], cv2.BORDER_REPLICATE)
+    kill = cv2.bitwise_and(kill, near)
     if protect is not None:
         kill = cv2.bitwise_and(kill, cv2.bitwise_not(protect[y : y + h, x : x + w]))
     out = skin.copy()
@@ -1192,7 +1220,9 @@ def segment_view(
     hints = None if hints_px is None else np.asarray(hints_px, float).reshape(-1, 2) - [x0, y0]
     prev = None if previous is None else previous[box]
     protect = _protected(prev, hints, fg_c.shape, p, size)
-    body, head = remove_head(skin_c, fg_c, up_dir, p, image_size=size, protect=protect)
+    body, head = remove_head(
+        skin_c, fg_c, up_dir, p, image_size=size, protect=protect, avoid=prev
+    )
     midline = None if head is None else head[0]
     arm[box], rule = isolate_arm(
         body, hints_px=hints, previous=prev, side_dir=side_dir, midline_px=midline, params=p
