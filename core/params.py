@@ -213,6 +213,9 @@ class EngineParams:
     #: segment.remove_head: the trunk (head, neck, torso) is the part of the person this many
     #: limb radii thick that holds its thickest point; the head is searched at its top
     head_trunk_ratio: float = 1.0
+    #: segment.remove_head: half-width of the removed neck, in head radii (anatomy: a neck is
+    #: about 0.6 head radii wide each side; margin for a neck off the head's axis in profile)
+    neck_half_width_scale: float = 0.9
     prediction_radius_frac: float = 0.15
     elbow_length_ratio: float = 0.56
     wrist_min_depth_frac: float = 0.12
@@ -250,6 +253,7 @@ class EngineParams:
             "head_half_width_scale",
             "neck_length_scale",
             "head_trunk_ratio",
+            "neck_half_width_scale",
             "limb_branch_radii",
             "limb_turn_deg",
         )

@@ -796,19 +796,26 @@ def remove_head(
     r_h *= f
     loc = (loc[0] * f + (f - 1) / 2, loc[1] * f + (f - 1) / 2)
     c = np.array(loc, float)
-    # the head-and-neck band: from above the head down to the neck base, +- half-width,
-    # within the trunk (a hand raised over the head is not cut off), margin for the nose
-    lo = float(c @ up) - p.neck_length_scale * r_h
-    kill = _band(w, h, up, across_dir, lo, float(c @ up) + 4 * r_h)
-    side = _band(
-        w,
-        h,
-        across_dir,
-        up,
-        float(c @ across_dir) - p.head_half_width_scale * r_h,
-        float(c @ across_dir) + p.head_half_width_scale * r_h,
+    # the head: a disc of head_half_width_scale head radii (the face protrudes from the
+    # skull's inscribed circle); the neck below it down to the neck base, as wide as a neck
+    # (a shoulder seen beside the neck stays); both within the trunk (a hand raised over
+    # the head is not cut off), with a margin for the nose
+    kill = np.zeros((h, w), np.uint8)
+    cv2.circle(
+        kill, (int(round(c[0])), int(round(c[1]))), int(round(p.head_half_width_scale * r_h)), 255, -1
     )
-    kill = cv2.bitwise_and(kill, side)
+    neck = cv2.bitwise_and(
+        _band(w, h, up, across_dir, float(c @ up) - p.neck_length_scale * r_h, float(c @ up)),
+        _band(
+            w,
+            h,
+            across_dir,
+            up,
+            float(c @ across_dir) - p.neck_half_width_scale * r_h,
+            float(c @ across_dir) + p.neck_half_width_scale * r_h,
+        ),
+    )
+    kill = cv2.bitwise_or(kill, neck)
     near = cv2.dilate(trunk, _ellipse(k_close // f | 1))
     near = cv2.resize(near, (sw * f, sh * f), interpolation=cv2.INTER_NEAREST)
     if near.shape != (h, w):
