@@ -149,11 +149,15 @@ class EngineParams:
         Smallest kept component area, fraction of the image area.
     head_top_frac, head_radius_ratio : float
         Head removal (:func:`limbscope.core.segment.remove_head`): the head
-        centre is searched in the top ``head_top_frac`` of the person and
+        centre is searched in the top ``head_top_frac`` of the trunk and
         accepted if its radius is ``head_radius_ratio`` times the limb radius.
     head_half_width_scale, neck_length_scale : float
-        The removed head-and-neck band, in head radii: half-width, and
-        depth below the head centre.
+        The removed head disc's radius and the neck's depth below the head
+        centre, in head radii.
+    head_trunk_ratio, neck_half_width_scale : float
+        The trunk (torso, neck, head; not a raised hand) is the part of the
+        person at least ``head_trunk_ratio`` limb radii thick; the removed
+        neck is ``neck_half_width_scale`` head radii wide each side.
     prediction_radius_frac : float
         A predicted joint is used only if it lies within this fraction of the
         medial length from the medial line (default method).

@@ -717,27 +717,43 @@ def remove_head(
 ) -> tuple[NDArray, tuple[NDArray, float] | None]:
     """Remove the head and neck from a skin mask (face and neck are skin too).
 
-    Rule: the head is the thickest part of the *person* (foreground, hair
-    included) near its top.  Its centre is the distance-transform maximum of
-    the foreground within the top ``head_top_frac`` of the foreground's extent
-    along ``up_dir`` (lab up from the calibration; image up when None): a
-    raised arm can reach higher but is thinner, and the torso lies lower.  It
-    counts as a head only if its radius is at least ``head_radius_ratio``
-    times the typical limb radius (median distance value on the skin mask's
-    ridge).  Removed from the skin: the band above the neck base
-    (``neck_length_scale`` head radii below the centre, along ``-up_dir``)
-    within ``head_half_width_scale`` head radii either side of the head's
-    vertical -- the whole head with the face, which protrudes from the
-    skull's inscribed circle, and the neck; the shoulders lie lower or
-    farther out.
+    Rule: the head is the thickest part of the *trunk* near its top.  The
+    trunk is the part of the person (foreground, hair included, closed and
+    filled) at least ``head_trunk_ratio`` typical limb radii thick (median
+    distance value on the skin mask's ridge) that holds the person's thickest
+    point, grown back by that radius: torso, neck and head (a neck is thicker
+    than a limb), but not a hand raised above the head, which hangs on a
+    wrist thinner than a limb.  The head centre is the distance-transform
+    maximum of the foreground within the top ``head_top_frac`` of the trunk's
+    extent along ``up_dir`` (lab up from the calibration; image up when None),
+    the extent measured without ``avoid`` (the previous frame's arm: a hand
+    held on the head tops the trunk).  It counts as a head only if its radius
+    is at least ``head_radius_ratio`` times the limb radius.  When the top
+    ``head_top_frac`` of the whole person holds a point that thick outside the
+    trunk and outside the skin, that is the head (hair whose face and neck,
+    as light as the wall, dropped out of the foreground; a raised hand is
+    skin), removed without the trunk bound.  Removed from the
+    skin, within the trunk (grown by the clean-up kernel: the nose): a disc of
+    ``head_half_width_scale`` head radii around the centre (the whole head
+    with the face, which protrudes from the skull's inscribed circle) and the
+    neck below it, ``neck_half_width_scale`` head radii either side of the
+    head's vertical down to the neck base (``neck_length_scale`` head radii
+    below the centre, along ``-up_dir``); a shoulder seen beside the neck
+    stays.
+
+    Limits: a forearm held in front of the face is part of the trunk there
+    and is cut where it crosses the head disc; a neck thinner than the limbs
+    in the foreground leaves the head out of the trunk.
 
     Parameters
     ----------
     skin : (H, W) uint8 0/255
     foreground : (H, W) uint8 0/255, optional (default: the skin mask itself)
     protect : (H, W) uint8 0/255, optional
-        Pixels never removed (the arm where the previous frame or the 3D
-        prediction put it: a hand on the head stays part of the arm).
+        Pixels never removed (the arm where the 3D prediction put it: a hand
+        on the head stays part of the arm).
+    avoid : (H, W) uint8 0/255, optional
+        Pixels that are not the head's top (the previous frame's arm mask).
 
     Returns
     -------
@@ -791,6 +807,20 @@ def remove_head(
     across_dir = np.array([-up[1], up[0]])
     band = cv2.bitwise_and(_band(sw, sh, up, across_dir, top_h, height.max() + 1), search)
     _, r_h, _, loc = cv2.minMaxLoc(dt, mask=band)
+    # the person's top, trunk or not: there the head is hair the trunk lost (a face and
+    # neck as light as the wall, missing from the foreground) unless it is skin (a hand)
+    cs, _ = cv2.findContours(crop[1:-1, 1:-1], cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    pts = np.vstack([c.reshape(-1, 2) for c in cs]).astype(float)
+    height = pts @ up
+    top_h = height.max() - p.head_top_frac * (height.max() - height.min())
+    _, r_a, _, loc_a = cv2.minMaxLoc(dt, mask=_band(sw, sh, up, across_dir, top_h, height.max() + 1))
+    lost = (
+        r_a >= p.head_radius_ratio * limb_r
+        and not trunk[loc_a[1], loc_a[0]]
+        and not _shrink(sk, sw, sh)[loc_a[1], loc_a[0]]
+    )
+    if lost:
+        r_h, loc = r_a, loc_a
     if r_h <= 0 or r_h < p.head_radius_ratio * limb_r:
         return skin, None
     r_h *= f
@@ -820,7 +850,8 @@ def remove_head(
     near = cv2.resize(near, (sw * f, sh * f), interpolation=cv2.INTER_NEAREST)
     if near.shape != (h, w):
         near = cv2.copyMakeBorder(near, 0, h - near.shape[0], 0, w - near.shape[1], cv2.BORDER_REPLICATE)
-    kill = cv2.bitwise_and(kill, near)
+    if not lost:
+        kill = cv2.bitwise_and(kill, near)
     if protect is not None:
         kill = cv2.bitwise_and(kill, cv2.bitwise_not(protect[y : y + h, x : x + w]))
     out = skin.copy()

@@ -460,3 +460,57 @@ def test_isolate_arm_splits_the_studied_arm_off_the_other_arm():
     assert rule.endswith("hints") and out[340, 212] > 0 and out[120, 60] == 0
     out, rule = isolate_arm(m, previous=other, params=EngineParams())
     assert rule.endswith("previous frame") and out[340, 212] > 0
+
+
+def test_remove_head_is_not_fooled_by_a_hand_raised_above_it():
+    """A hand raised higher than the head is as thick as the least head but hangs on a
+    thin wrist: the head is the top of the trunk (head, neck, torso), the hand is kept."""
+    fg, skin, arm = _person_masks()
+    raised = np.zeros_like(fg)
+    cv2.line(raised, (245, 150), (300, 90), 255, 26)  # upper arm
+    cv2.line(raised, (300, 90), (305, 40), 255, 22)  # forearm
+    cv2.ellipse(raised, (306, 18), (14, 20), 0, 0, 360, 255, -1)  # hand above the head
+    cv2.line(raised, (305, 40), (306, 30), 255, 14)  # wrist
+    skin |= raised
+    fg |= raised
+    out, head = remove_head(skin, fg, np.array([0.0, -1.0]))
+    assert head is not None
+    centre, r = head
+    assert np.hypot(*(centre - [200, 80])) <= 4 and r == pytest.approx(36, abs=3)
+    assert out[88, 200] == 0 and out[125, 200] == 0  # face and neck gone
+    assert (out[raised > 0] > 0).mean() >= 0.97  # the raised arm with its hand intact
+
+
+def test_remove_head_keeps_a_shoulder_seen_beside_the_neck():
+    """Oblique view: the studied shoulder appears next to the neck, below the chin; only a
+    neck-wide band is removed below the head."""
+    fg, skin, _ = _person_masks()
+    cv2.rectangle(skin, (184, 110), (216, 140), 255, -1)  # a neck thicker than the arms
+    cv2.rectangle(fg, (184, 110), (216, 140), 255, -1)
+    shoulder = np.zeros_like(fg)
+    cv2.circle(shoulder, (252, 128), 14, 255, -1)  # 52 px (1.4 head radii) beside the neck
+    cv2.line(shoulder, (252, 128), (330, 200), 255, 26)
+    skin |= shoulder
+    fg |= shoulder
+    out, head = remove_head(skin, fg, np.array([0.0, -1.0]))
+    assert head is not None and np.hypot(*(head[0] - [200, 80])) <= 4
+    assert out[125, 200] == 0  # the neck
+    assert (out[shoulder > 0] > 0).mean() >= 0.95
+
+
+def test_remove_head_finds_a_head_the_foreground_cut_off_at_the_neck():
+    """Light skin before a light wall: face and neck drop out of the foreground and only
+    the hair is left of the head, apart from the trunk; the head is still that hair, not the
+    top of the torso, and an arm across the chest stays."""
+    fg, skin, _ = _person_masks()
+    fg[:] = 0
+    skin[:] = 0
+    cv2.ellipse(fg, (200, 66), (36, 26), 0, 180, 360, 255, -1)  # hair cap
+    cv2.ellipse(fg, (200, 66), (36, 26), 0, 0, 180, 255, -1)
+    cv2.rectangle(fg, (150, 135), (250, 300), 255, -1)  # torso
+    across = _limb(fg.shape, [(120, 170), (320, 175)], 24)  # forearm across the chest
+    skin |= across
+    fg |= across
+    out, head = remove_head(skin, fg, np.array([0.0, -1.0]))
+    assert head is not None and np.hypot(*(head[0] - [200, 66])) <= 6
+    assert (out[across > 0] > 0).mean() >= 0.97
