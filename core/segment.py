@@ -817,30 +817,47 @@ def remove_head(
     params: EngineParams | None = None,
     image_size: tuple[int, int] | None = None,
     protect: NDArray | None = None,
+    avoid: NDArray | None = None,
 ) -> tuple[NDArray, tuple[NDArray, float] | None]:
     """Remove the head and neck from a skin mask (face and neck are skin too).
 
-    Rule: the head is the thickest part of the *person* (foreground, hair
-    included) near its top.  Its centre is the distance-transform maximum of
-    the foreground within the top ``head_top_frac`` of the foreground's extent
-    along ``up_dir`` (lab up from the calibration; image up when None): a
-    raised arm can reach higher but is thinner, and the torso lies lower.  It
-    counts as a head only if its radius is at least ``head_radius_ratio``
-    times the typical limb radius (median distance value on the skin mask's
-    ridge).  Removed from the skin: the band above the neck base
-    (``neck_length_scale`` head radii below the centre, along ``-up_dir``)
-    within ``head_half_width_scale`` head radii either side of the head's
-    vertical -- the whole head with the face, which protrudes from the
-    skull's inscribed circle, and the neck; the shoulders lie lower or
-    farther out.
+    Rule: the head is the thickest part of the *trunk* near its top.  The
+    trunk is the part of the person (foreground, hair included, closed and
+    filled) at least ``head_trunk_ratio`` typical limb radii thick (median
+    distance value on the skin mask's ridge) that holds the person's thickest
+    point, grown back by that radius: torso, neck and head (a neck is thicker
+    than a limb), but not a hand raised above the head, which hangs on a
+    wrist thinner than a limb.  The head centre is the distance-transform
+    maximum of the foreground within the top ``head_top_frac`` of the trunk's
+    extent along ``up_dir`` (lab up from the calibration; image up when None),
+    the extent measured without ``avoid`` (the previous frame's arm: a hand
+    held on the head tops the trunk).  It counts as a head only if its radius
+    is at least ``head_radius_ratio`` times the limb radius.  When the top
+    ``head_top_frac`` of the whole person holds a point that thick outside the
+    trunk and outside the skin, that is the head (hair whose face and neck,
+    as light as the wall, dropped out of the foreground; a raised hand is
+    skin), removed without the trunk bound.  Removed from the
+    skin, within the trunk (grown by the clean-up kernel: the nose): a disc of
+    ``head_half_width_scale`` head radii around the centre (the whole head
+    with the face, which protrudes from the skull's inscribed circle) and the
+    neck below it, ``neck_half_width_scale`` head radii either side of the
+    head's vertical down to the neck base (``neck_length_scale`` head radii
+    below the centre, along ``-up_dir``); a shoulder seen beside the neck
+    stays.
+
+    Limits: a forearm held in front of the face is part of the trunk there
+    and is cut where it crosses the head disc; a neck thinner than the limbs
+    in the foreground leaves the head out of the trunk.
 
     Parameters
     ----------
     skin : (H, W) uint8 0/255
     foreground : (H, W) uint8 0/255, optional (default: the skin mask itself)
     protect : (H, W) uint8 0/255, optional
-        Pixels never removed (the arm where the previous frame or the 3D
-        prediction put it: a hand on the head stays part of the arm).
+        Pixels never removed (the arm where the 3D prediction put it: a hand
+        on the head stays part of the arm).
+    avoid : (H, W) uint8 0/255, optional
+        Pixels that are not the head's top (the previous frame's arm mask).
 
     Returns
     -------
@@ -859,37 +876,86 @@ def remove_head(
     crop = np.zeros((sh + 2, sw + 2), np.uint8)
     crop[1:-1, 1:-1] = _shrink(body[y : y + h, x : x + w], sw, sh)
     # the raw foreground has holes (eyes, hair highlights): close and fill before measuring
-    k_close = p.scaled(image_size or skin.shape[::-1]).close_px // f | 1
-    crop = fill_holes(cv2.morphologyEx(crop, cv2.MORPH_CLOSE, _ellipse(k_close)))
+    k_close = p.scaled(image_size or skin.shape[::-1]).close_px
+    crop = fill_holes(cv2.morphologyEx(crop, cv2.MORPH_CLOSE, _ellipse(k_close // f | 1)))
     dt = cv2.distanceTransform(crop, cv2.DIST_L2, 3)[1:-1, 1:-1]
-    # the person's extent along "up" from its outline (cheaper than all pixels)
-    cs, _ = cv2.findContours(crop[1:-1, 1:-1], cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    sk = skin[y : y + h, x : x + w]
+    dts = cv2.distanceTransform(_shrink(sk, sw, sh), cv2.DIST_L2, 3)
+    ridge = (dts >= cv2.dilate(dts, np.ones((3, 3), np.uint8))) & (dts > 1.5 / f)
+    if not ridge.any():
+        return skin, None
+    limb_r = float(np.median(dts[ridge]))
+    # the trunk: the part of the person at least head_trunk_ratio limb radii thick that
+    # holds its thickest point (torso or head); the neck is thicker than a limb, a wrist
+    # thinner, so a raised hand (as thick as the head's lower bound) falls out of it
+    core = cv2.compare(dt, max(p.head_trunk_ratio * limb_r, 1.0), cv2.CMP_GE)
+    _, _, _, top = cv2.minMaxLoc(dt)
+    n, labels, _ = _components(core)
+    if n <= 1 or labels[top[1], top[0]] == 0:
+        return skin, None
+    trunk = cv2.compare(labels, int(labels[top[1], top[0]]), cv2.CMP_EQ)
+    r_t = int(math.ceil(p.head_trunk_ratio * limb_r))
+    trunk = cv2.bitwise_and(cv2.dilate(trunk, _ellipse(2 * r_t + 1)), crop[1:-1, 1:-1])
+    search = trunk
+    if avoid is not None:
+        # a hand held against the head joins the trunk and may top it: not where the arm was
+        gone = cv2.dilate(_shrink(avoid[y : y + h, x : x + w], sw, sh), _ellipse(2 * r_t + 1))
+        left = cv2.subtract(trunk, gone)
+        if cv2.countNonZero(left):
+            search = left
+    # the trunk's extent along "up" from its outline (cheaper than all pixels)
+    cs, _ = cv2.findContours(search, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
     pts = np.vstack([c.reshape(-1, 2) for c in cs]).astype(float)
     height = pts @ up
     top_h = height.max() - p.head_top_frac * (height.max() - height.min())
     across_dir = np.array([-up[1], up[0]])
-    band = _band(sw, sh, up, across_dir, top_h, height.max() + 1)
+    band = cv2.bitwise_and(_band(sw, sh, up, across_dir, top_h, height.max() + 1), search)
     _, r_h, _, loc = cv2.minMaxLoc(dt, mask=band)
-    sk = skin[y : y + h, x : x + w]
-    dts = cv2.distanceTransform(_shrink(sk, sw, sh), cv2.DIST_L2, 3)
-    ridge = (dts >= cv2.dilate(dts, np.ones((3, 3), np.uint8))) & (dts > 1.5 / f)
-    if r_h <= 0 or not ridge.any() or r_h < p.head_radius_ratio * float(np.median(dts[ridge])):
+    # the person's top, trunk or not: there the head is hair the trunk lost (a face and
+    # neck as light as the wall, missing from the foreground) unless it is skin (a hand)
+    cs, _ = cv2.findContours(crop[1:-1, 1:-1], cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    pts = np.vstack([c.reshape(-1, 2) for c in cs]).astype(float)
+    height = pts @ up
+    top_h = height.max() - p.head_top_frac * (height.max() - height.min())
+    _, r_a, _, loc_a = cv2.minMaxLoc(dt, mask=_band(sw, sh, up, across_dir, top_h, height.max() + 1))
+    lost = (
+        r_a >= p.head_radius_ratio * limb_r
+        and not trunk[loc_a[1], loc_a[0]]
+        and not _shrink(sk, sw, sh)[loc_a[1], loc_a[0]]
+    )
+    if lost:
+        r_h, loc = r_a, loc_a
+    if r_h <= 0 or r_h < p.head_radius_ratio * limb_r:
         return skin, None
     r_h *= f
     loc = (loc[0] * f + (f - 1) / 2, loc[1] * f + (f - 1) / 2)
     c = np.array(loc, float)
-    # the head-and-neck band: from above the head down to the neck base, +- half-width
-    lo = float(c @ up) - p.neck_length_scale * r_h
-    kill = _band(w, h, up, across_dir, lo, float(c @ up) + 4 * r_h)
-    side = _band(
-        w,
-        h,
-        across_dir,
-        up,
-        float(c @ across_dir) - p.head_half_width_scale * r_h,
-        float(c @ across_dir) + p.head_half_width_scale * r_h,
+    # the head: a disc of head_half_width_scale head radii (the face protrudes from the
+    # skull's inscribed circle); the neck below it down to the neck base, as wide as a neck
+    # (a shoulder seen beside the neck stays); both within the trunk (a hand raised over
+    # the head is not cut off), with a margin for the nose
+    kill = np.zeros((h, w), np.uint8)
+    cv2.circle(
+        kill, (int(round(c[0])), int(round(c[1]))), int(round(p.head_half_width_scale * r_h)), 255, -1
     )
-    kill = cv2.bitwise_and(kill, side)
+    neck = cv2.bitwise_and(
+        _band(w, h, up, across_dir, float(c @ up) - p.neck_length_scale * r_h, float(c @ up)),
+        _band(
+            w,
+            h,
+            across_dir,
+            up,
+            float(c @ across_dir) - p.neck_half_width_scale * r_h,
+            float(c @ across_dir) + p.neck_half_width_scale * r_h,
+        ),
+    )
+    kill = cv2.bitwise_or(kill, neck)
+    near = cv2.dilate(trunk, _ellipse(k_close // f | 1))
+    near = cv2.resize(near, (sw * f, sh * f), interpolation=cv2.INTER_NEAREST)
+    if near.shape != (h, w):
+        near = cv2.copyMakeBorder(near, 0, h - near.shape[0], 0, w - near.shape[1], cv2.BORDER_REPLICATE)
+    if not lost:
+        kill = cv2.bitwise_and(kill, near)
     if protect is not None:
         kill = cv2.bitwise_and(kill, cv2.bitwise_not(protect[y : y + h, x : x + w]))
     out = skin.copy()
@@ -1303,7 +1369,9 @@ def segment_view(
     hints = None if hints_px is None else np.asarray(hints_px, float).reshape(-1, 2) - [x0, y0]
     prev = None if previous is None else previous[box]
     protect = _protected(prev, hints, fg_c.shape, p, size)
-    body, head = remove_head(skin_c, fg_c, up_dir, p, image_size=size, protect=protect)
+    body, head = remove_head(
+        skin_c, fg_c, up_dir, p, image_size=size, protect=protect, avoid=prev
+    )
     midline = None if head is None else head[0]
     arm[box], rule = isolate_arm(
         body, hints_px=hints, previous=prev, side_dir=side_dir, midline_px=midline, params=p
