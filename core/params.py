@@ -152,12 +152,12 @@ class EngineParams:
         centre is searched in the top ``head_top_frac`` of the trunk and
         accepted if its radius is ``head_radius_ratio`` times the limb radius.
     head_half_width_scale, neck_length_scale : float
-        The removed head disc's radius and the neck's depth below the head
-        centre, in head radii.
-    head_trunk_ratio, neck_half_width_scale : float
+        The removed head-and-neck band, in head radii: half-width, and
+        depth below the head centre.
+    head_trunk_ratio : float
         The trunk (torso, neck, head; not a raised hand) is the part of the
-        person at least ``head_trunk_ratio`` limb radii thick; the removed
-        neck is ``neck_half_width_scale`` head radii wide each side.
+        person at least ``head_trunk_ratio`` limb radii thick; the head is
+        searched at its top and removed only within it.
     prediction_radius_frac : float
         A predicted joint is used only if it lies within this fraction of the
         medial length from the medial line (default method).
@@ -237,9 +237,6 @@ class EngineParams:
     #: segment.remove_head: the trunk (head, neck, torso) is the part of the person this many
     #: limb radii thick that holds its thickest point; the head is searched at its top
     head_trunk_ratio: float = 1.0
-    #: segment.remove_head: half-width of the removed neck, in head radii (anatomy: a neck is
-    #: about 0.6 head radii wide each side; margin for a neck off the head's axis in profile)
-    neck_half_width_scale: float = 0.9
     prediction_radius_frac: float = 0.15
     elbow_length_ratio: float = 0.56
     wrist_min_depth_frac: float = 0.12
@@ -279,7 +276,6 @@ class EngineParams:
             "head_half_width_scale",
             "neck_length_scale",
             "head_trunk_ratio",
-            "neck_half_width_scale",
             "limb_branch_radii",
             "limb_turn_deg",
             "skin_edge_max_alpha",

@@ -837,16 +837,16 @@ def remove_head(
     trunk and outside the skin, that is the head (hair whose face and neck,
     as light as the wall, dropped out of the foreground; a raised hand is
     skin), removed without the trunk bound.  Removed from the
-    skin, within the trunk (grown by the clean-up kernel: the nose): a disc of
-    ``head_half_width_scale`` head radii around the centre (the whole head
-    with the face, which protrudes from the skull's inscribed circle) and the
-    neck below it, ``neck_half_width_scale`` head radii either side of the
-    head's vertical down to the neck base (``neck_length_scale`` head radii
-    below the centre, along ``-up_dir``); a shoulder seen beside the neck
-    stays.
+    skin, within the trunk (grown by the clean-up kernel: the nose): the band
+    above the neck base (``neck_length_scale`` head radii below the centre,
+    along ``-up_dir``) within ``head_half_width_scale`` head radii either
+    side of the head's vertical -- the whole head with the face, which
+    protrudes from the skull's inscribed circle, and the neck; the shoulders
+    lie lower or farther out, and a hand raised over the head, outside the
+    trunk, stays.
 
     Limits: a forearm held in front of the face is part of the trunk there
-    and is cut where it crosses the head disc; a neck thinner than the limbs
+    and is cut where it crosses the head band; a neck thinner than the limbs
     in the foreground leaves the head out of the trunk.
 
     Parameters
@@ -930,26 +930,20 @@ def remove_head(
     r_h *= f
     loc = (loc[0] * f + (f - 1) / 2, loc[1] * f + (f - 1) / 2)
     c = np.array(loc, float)
-    # the head: a disc of head_half_width_scale head radii (the face protrudes from the
-    # skull's inscribed circle); the neck below it down to the neck base, as wide as a neck
-    # (a shoulder seen beside the neck stays); both within the trunk (a hand raised over
-    # the head is not cut off), with a margin for the nose
-    kill = np.zeros((h, w), np.uint8)
-    cv2.circle(
-        kill, (int(round(c[0])), int(round(c[1]))), int(round(p.head_half_width_scale * r_h)), 255, -1
+    # the head-and-neck band: from above the head down to the neck base, +- half-width
+    # (the whole head with the face, which protrudes from the skull's inscribed circle);
+    # within the trunk (a hand raised over the head is not cut off), with a margin for the nose
+    lo = float(c @ up) - p.neck_length_scale * r_h
+    kill = _band(w, h, up, across_dir, lo, float(c @ up) + 4 * r_h)
+    side = _band(
+        w,
+        h,
+        across_dir,
+        up,
+        float(c @ across_dir) - p.head_half_width_scale * r_h,
+        float(c @ across_dir) + p.head_half_width_scale * r_h,
     )
-    neck = cv2.bitwise_and(
-        _band(w, h, up, across_dir, float(c @ up) - p.neck_length_scale * r_h, float(c @ up)),
-        _band(
-            w,
-            h,
-            across_dir,
-            up,
-            float(c @ across_dir) - p.neck_half_width_scale * r_h,
-            float(c @ across_dir) + p.neck_half_width_scale * r_h,
-        ),
-    )
-    kill = cv2.bitwise_or(kill, neck)
+    kill = cv2.bitwise_and(kill, side)
     near = cv2.dilate(trunk, _ellipse(k_close // f | 1))
     near = cv2.resize(near, (sw * f, sh * f), interpolation=cv2.INTER_NEAREST)
     if near.shape != (h, w):

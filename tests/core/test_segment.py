@@ -477,29 +477,32 @@ def test_remove_head_is_not_fooled_by_a_hand_raised_above_it():
     cv2.line(raised, (305, 40), (306, 30), 255, 14)  # wrist
     skin |= raised
     fg |= raised
-    out, head = remove_head(skin, fg, np.array([0.0, -1.0]))
+    out, head = remove_head(skin, fg, np.array([0.0, -1.0]), avoid=raised)
     assert head is not None
     centre, r = head
     assert np.hypot(*(centre - [200, 80])) <= 4 and r == pytest.approx(36, abs=3)
     assert out[88, 200] == 0 and out[125, 200] == 0  # face and neck gone
-    assert (out[raised > 0] > 0).mean() >= 0.97  # the raised arm with its hand intact
+    hand = raised.copy()
+    hand[100:] = 0  # forearm and hand, above the head's centre and outside the trunk
+    assert (out[hand > 0] > 0).all()  # not cut off
+    # the upper arm loses only its root beside the neck (within the head-and-neck band)
+    assert (out[raised > 0] > 0).mean() >= 0.95
 
 
-def test_remove_head_keeps_a_shoulder_seen_beside_the_neck():
-    """Oblique view: the studied shoulder appears next to the neck, below the chin; only a
-    neck-wide band is removed below the head."""
-    fg, skin, _ = _person_masks()
-    cv2.rectangle(skin, (184, 110), (216, 140), 255, -1)  # a neck thicker than the arms
-    cv2.rectangle(fg, (184, 110), (216, 140), 255, -1)
-    shoulder = np.zeros_like(fg)
-    cv2.circle(shoulder, (252, 128), 14, 255, -1)  # 52 px (1.4 head radii) beside the neck
-    cv2.line(shoulder, (252, 128), (330, 200), 255, 26)
-    skin |= shoulder
-    fg |= shoulder
-    out, head = remove_head(skin, fg, np.array([0.0, -1.0]))
+def test_remove_head_cuts_a_hand_off_the_other_shoulder():
+    """The studied hand laid on the other shoulder beside the neck: the neck band,
+    head_half_width_scale (1.5) head radii wide, parts the hand from that shoulder."""
+    fg, skin, arm = _person_masks()
+    hand = np.zeros_like(fg)
+    cv2.line(hand, (245, 150), (205, 128), 255, 16)  # forearm across the chest, up to the neck
+    cv2.circle(hand, (158, 128), 10, 255, -1)  # the hand on the other shoulder,
+    cv2.line(hand, (205, 128), (158, 128), 255, 12)  # 42 px (1.2 head radii) beside the neck
+    skin |= hand
+    fg |= hand
+    out, head = remove_head(skin, fg, np.array([0.0, -1.0]), avoid=arm | hand)
     assert head is not None and np.hypot(*(head[0] - [200, 80])) <= 4
-    assert out[125, 200] == 0  # the neck
-    assert (out[shoulder > 0] > 0).mean() >= 0.95
+    assert out[128, 164] == 0  # 36 px beside the vertical: inside the band
+    assert out[150, 245] > 0  # the studied shoulder stays
 
 
 def test_remove_head_finds_a_head_the_foreground_cut_off_at_the_neck():
