@@ -89,6 +89,25 @@ MIN_ELBOW_ANGLE_DEG = 25.0
 #: Frames in a row the views' own shoulder/wrist labels may contradict the 3D
 #: track before the views win (:meth:`FrameFusion._relabel_ends`).
 RELABEL_PATIENCE = 5
+#: Report wrist roll only where the palm gave the forearm's roll axis
+#: (:func:`~limbscope.core.hand.palm_axis`).  The wrist section alone is about
+#: 10 x 6 px at 640 x 480, too small for its major axis to be a measurement: on
+#: the default phantom's motion session, in the frames where both exist, the
+#: wrist's own axis is off the true styloid line by a mean 18.7 degrees (p90
+#: 59) against 6.8 (p90 12) for the palm's.  A frame without a palm then has a
+#: gap in wrist roll rather than a value that is wrong by tens of degrees.
+ROLL_NEEDS_PALM = True
+#: Joints whose contour points are re-measured in every view at the projection
+#: of their triangulated centre, so that all views cut the same cross-section.
+#: The 2D wrist is the deepest convexity defect between hand and forearm, which
+#: each view sees at a different place along the limb (the hand widens there),
+#: so the views' points belong to sections centimetres apart and the fitted
+#: section's size swings (about 20 % frame to frame) until the diameter gate
+#: drops it.  Default phantom, motion: wrist coverage 72 -> 78 %, elbow angle
+#: estimated in 171 frames instead of 158 at the same MAE.  The elbow corner and
+#: the shoulder end are placed consistently enough: re-cutting them too made
+#: shoulder yaw and roll worse there (max 4.2 -> 5.3 and 8.4 -> 8.6 degrees).
+RECUT_JOINTS = ("wrist",)
 #: Estimates the running-median diameter gate remembers.
 GATE_MEMORY = 31
 #: Smallest bend (angle between the limb axes, degrees) at which the axes'
@@ -257,6 +276,8 @@ class FrameFusion:
         self.shapes: dict[str, deque] = {j: deque(maxlen=LENGTH_MEMORY) for j in JOINTS}
         self.shoulder_track: deque = deque(maxlen=LENGTH_MEMORY)
         self.diameters: dict[str, deque] = {j: deque(maxlen=GATE_MEMORY) for j in JOINTS}
+        # frames whose wrist roll had no palm measurement (a gap, ROLL_NEEDS_PALM)
+        self._roll_unmeasured: set[int] = set()
         self._buffer: deque = deque()
         self._buffer_start = 0
         self._emitted = 0
@@ -269,6 +290,8 @@ class FrameFusion:
         ellipses = self._reconstruct(frame, observations)
         result = frame_result(frame, time_s, ellipses, self.side)
         if not self.smooth:
+            result = self._roll_checked(result)
+            self._roll_unmeasured.discard(frame)
             return [result]
         self._buffer.append(result)
         return self._emit(final=False)
@@ -292,7 +315,7 @@ class FrameFusion:
             out.append(self._smoothed(self._emitted - self._buffer_start))
             self._emitted += 1
         while self._buffer and self._buffer_start < self._emitted - half:
-            self._buffer.popleft()
+            self._roll_unmeasured.discard(self._buffer.popleft().frame)
             self._buffer_start += 1
         return out
 
@@ -317,21 +340,37 @@ class FrameFusion:
             ellipses = {j: _plausible(e) for j, e in rec.ellipses.items()}
         else:
             ellipses = self._consistent(frame, observations, points)
-            ellipses = self._palm_roll(observations, ellipses)
+            ellipses = self._palm_roll(frame, observations, ellipses)
         self._update_state(frame, ellipses)
         return ellipses
 
     def _palm_roll(
-        self, observations: Mapping[str, ViewObservation], ellipses: dict[str, JointEllipse | None]
+        self,
+        frame: int,
+        observations: Mapping[str, ViewObservation],
+        ellipses: dict[str, JointEllipse | None],
     ) -> dict[str, JointEllipse | None]:
-        """The wrist turned to the forearm's roll axis measured across the palm (core.hand)."""
+        """The wrist turned to the forearm's roll axis measured across the palm (core.hand).
+
+        Where no palm section can be fitted the frame is noted in
+        :attr:`_roll_unmeasured`: its wrist roll becomes a gap (see
+        :data:`ROLL_NEEDS_PALM`) while the wrist centre and section stay.
+        """
         elbow, wrist = ellipses.get("elbow"), ellipses.get("wrist")
         if elbow is None or wrist is None:
             return ellipses
         found = palm_axis(self.rig, observations, elbow.centre, wrist)
         if found is None:
+            if ROLL_NEEDS_PALM:
+                self._roll_unmeasured.add(frame)
             return ellipses
         return {**ellipses, "wrist": with_palm_axis(wrist, found[0])}
+
+    def _roll_checked(self, result: FrameResult) -> FrameResult:
+        """``result`` with its wrist roll a gap where the palm was not measured."""
+        if result.frame in self._roll_unmeasured:
+            result.angles["wrist_roll_deg"] = math.nan
+        return result
 
     def _run(self, points: dict, method: str = "multi", passes: int = 2) -> JointReconstruction:
         # The thesis gates against the last accepted ellipse inside the 3D stage;
@@ -358,8 +397,9 @@ class FrameFusion:
         1. Reconstruct from the 2D stage's points; views whose midpoints
            disagree with the others are rejected by reprojection error.
         2. A joint centre triangulated from >= 2 consistent views is projected
-           into every view that missed or contradicted it, and that view's
-           contour points are re-measured there.
+           into every view that missed or contradicted it (every view, for the
+           :data:`RECUT_JOINTS`), and that view's contour points are
+           re-measured there.
         3. A joint with no centre is predicted from the previous 3D state and
            measured the same way in every view.
         """
@@ -387,6 +427,8 @@ class FrameFusion:
             redo = set(rec.rejected.get(j, ())) | {
                 n for n in self.rig.names if points[j][n] is None
             }
+            if j in RECUT_JOINTS:
+                redo = set(self.rig.names)
             self._remeasure(observations, points, j, c, redo)
         known: dict[str, NDArray | None] = {
             k: (centres[k] if k in anchored else None) for k in JOINTS
@@ -883,11 +925,16 @@ class FrameFusion:
             if e is None:
                 ellipses[j] = None
                 continue
-            window = [r.ellipses.get(j) for r in list(self._buffer)[lo:hi]]
+            results = list(self._buffer)[lo:hi]
+            window = [r.ellipses.get(j) for r in results]
             if any(w is None for w in window):  # never filter across a gap
                 ellipses[j] = e
                 continue
             c = np.mean([w.centre for w in window], axis=0)
-            ellipses[j] = JointEllipse(centre=c, normal=e.normal, major=_mean_axis(e, window),
+            axes = window
+            if j == "wrist" and mid.frame not in self._roll_unmeasured:  # palm axes only
+                axes = [w for r, w in zip(results, window, strict=True)
+                        if r.frame not in self._roll_unmeasured]
+            ellipses[j] = JointEllipse(centre=c, normal=e.normal, major=_mean_axis(e, axes),
                                        a=e.a, b=e.b)
-        return frame_result(mid.frame, mid.time_s, ellipses, self.side)
+        return self._roll_checked(frame_result(mid.frame, mid.time_s, ellipses, self.side))

@@ -230,3 +230,37 @@ def test_segment_length_check(rig, scale, flagged):
     S = np.array([0.2, 0.0, 1.4])
     E = S + scale * 0.28 * np.array([0.0, 0.0, -1.0])
     assert fusion._implausible({"shoulder": S, "elbow": E, "wrist": None}) == flagged
+
+
+@pytest.mark.parametrize("smooth", [False, True])
+def test_wrist_roll_is_a_gap_without_the_palm(rig, monkeypatch, smooth):
+    """Frames whose palm sections failed keep their wrist but report no wrist roll."""
+    import limbscope.core.fusion as fusion_module
+
+    S, E, W = np.array([0.2, 0.0, 1.4]), np.array([0.2, 0.0, 1.12]), np.array([0.2, 0.25, 1.12])
+    hinge = np.array([1.0, 0.0, 0.0])
+    ellipses = {
+        "shoulder": JointEllipse(S, np.array([0, 0, -1.0]), hinge, 0.05, 0.04),
+        "elbow": JointEllipse(E, np.array([0, 0.7071, 0.7071]), hinge, 0.04, 0.03),
+        "wrist": JointEllipse(W, np.array([0, 1.0, 0]), np.array([0, 0, 1.0]), 0.03, 0.02),
+    }
+    palm = np.array([1.0, 0.0, 1.0]) / math.sqrt(2.0)  # 45 degrees from the wrist's own axis
+    frame_of = {}
+    monkeypatch.setattr(fusion_module, "palm_axis",
+                        lambda rig, obs, e, w: None if frame_of["k"] % 2 else (palm, 3))
+    fusion = FrameFusion(rig, "right", smooth=smooth, window=3)
+    monkeypatch.setattr(fusion, "_consistent", lambda frame, obs, points: dict(ellipses))
+    out = []
+    for k in range(6):
+        frame_of["k"] = k
+        out += fusion.push(k, k / 15, {})
+    out += fusion.flush()
+    assert [r.frame for r in out] == list(range(6))
+    for r in out:
+        assert r.ellipses["wrist"] is not None
+        assert math.isfinite(r.angles["elbow_angle_deg"])
+        if r.frame % 2:
+            assert math.isnan(r.angles["wrist_roll_deg"])
+        else:  # the palm's axis, 45 degrees from the hinge about the forearm
+            assert abs(r.angles["wrist_roll_deg"]) == pytest.approx(45.0, abs=1e-6)
+    assert len(fusion._roll_unmeasured) <= fusion.window  # bounded: only the buffer's frames
