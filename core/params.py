@@ -187,6 +187,9 @@ class EngineParams:
     shadow_chroma: float = 0.08
     #: segment.rescue_shadowed_skin: least (r, g) * 255 shift from the background (400 = off)
     shadow_skin_min_shift: float = 6.0
+    #: segment.rescue_shadowed_skin: the rescued pixels are opened with an ellipse of this
+    #: size (pixels, odd, 1 = no opening; 0 = the clean-up's opening, ``open_frac``)
+    shadow_rescue_open_px: int = 0
     skin_filter: str = "adaptive"
     skin_hue_min_deg: float = -25.0
     skin_hue_max_deg: float = 60.0
@@ -217,6 +220,12 @@ class EngineParams:
     skin_edge_noise: float = 6.0
     #: segment.recover_skin_outline: least |skin - background| (BGR grey levels) to unmix
     skin_edge_min_contrast: float = 20.0
+    #: segment.recover_skin_outline: a pixel within skin_edge_noise of the background's shadow
+    #: line (its colour scaled) is not given back (it may be a cast shadow)
+    skin_edge_shadow_line: bool = False
+    #: segment.recover_skin_outline: pixels the closing of the skin by the band's disc adds
+    #: (between two skin parts) are not given back
+    skin_edge_skip_concave: bool = False
     arm_isolation: bool = True
     #: segment.split_limbs: a skeleton branch is a limb when this many junction radii long
     limb_branch_radii: float = 2.5
@@ -238,7 +247,8 @@ class EngineParams:
         _choice(self, "method", METHODS)
         _choice(self, "skin_filter", SKIN_FILTERS)
         _choice(self, "background", BACKGROUND_MODELS)
-        for name in ("skin_half_resolution", "arm_isolation", "skin_unmix_outline"):
+        for name in ("skin_half_resolution", "arm_isolation", "skin_unmix_outline",
+                     "skin_edge_shadow_line", "skin_edge_skip_concave"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(
                     f"EngineParams.{name}: expected true or false, got {getattr(self, name)!r}"
@@ -246,7 +256,8 @@ class EngineParams:
         for f in fields(self):
             v = getattr(self, f.name)
             if isinstance(v, str) or f.name in (
-                "skin_half_resolution", "arm_isolation", "skin_unmix_outline"
+                "skin_half_resolution", "arm_isolation", "skin_unmix_outline",
+                "skin_edge_shadow_line", "skin_edge_skip_concave",
             ):
                 continue
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):

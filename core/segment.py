@@ -578,7 +578,7 @@ def rescue_shadowed_skin(
     d = _rg(cell[ok]) - _rg(background.background_image().reshape(-1, 3).take(ys * W + xs, axis=0))
     far = np.einsum("ij,ij->i", d, d) >= np.float32(p.shadow_skin_min_shift) ** 2
     out[ys[far], xs[far]] = 255
-    k = p.scaled((W, H)).open_px
+    k = p.shadow_rescue_open_px or p.scaled((W, H)).open_px
     if k > 1 and far.any():
         # a strip thinner than the clean-up's opening is a rim of mixed skin / wall pixels
         # along a lit limb's outline, not shaded skin: only whole regions come back
@@ -653,6 +653,11 @@ def recover_skin_outline(
     seed = _without_small(seed, px.min_component_px)
     near = cv2.dilate(seed, _ellipse(k))
     cand = cv2.bitwise_and(cv2.subtract(candidates, skin), near)
+    if p.skin_edge_skip_concave:
+        # pixels enclosed between two skin parts within the band (a concave corner, the gap
+        # between hand and forearm) are not outline pixels against the background: the
+        # closing of the seed by the band's disc marks them
+        cand = cv2.subtract(cand, cv2.morphologyEx(seed, cv2.MORPH_CLOSE, _ellipse(k)))
     nz = cv2.findNonZero(cand)
     if nz is None:
         return out
@@ -680,6 +685,16 @@ def recover_skin_outline(
         & (alpha <= p.skin_edge_max_alpha)
         & (res2 <= (np.float32(p.skin_edge_max_residual) * np.sqrt(n2) + p.skin_edge_noise) ** 2)
     )
+    if p.skin_edge_shadow_line:
+        # a shadow of the background is the background's colour scaled, t b: a pixel within
+        # noise of that line may be a cast shadow, whatever the unmixing says (when the skin's
+        # colour is itself near a darkened background's, light skin before a light wall, the
+        # skin-background line runs along the shadow line and a shadow unmixes as skin)
+        c = e + b
+        bb = np.maximum(np.einsum("ij,ij->i", b, b), 1e-6)
+        cb = np.einsum("ij,ij->i", c, b)
+        off2 = np.einsum("ij,ij->i", c, c) - cb * cb / bb
+        keep &= off2 > np.float32(p.skin_edge_noise) ** 2
     out[ys[keep], xs[keep]] = 255
     return out
 

@@ -153,3 +153,71 @@ def test_segment_view_outline_of_every_tone_is_the_half_coverage_outline(tone, w
     got = seg.skin > 0
     iou = (got & truth).sum() / (got | truth).sum()
     assert iou >= 0.97, iou
+
+
+def test_unmixing_leaves_a_cast_shadow_when_the_skin_looks_like_a_darkened_wall():
+    """Very light, low-chroma skin before a light grey wall: the skin's colour is almost the
+    wall's, darkened (the background model takes it for shadow), so the skin-wall line runs
+    along the wall's shadow line and a light cast shadow next to the arm unmixes as 50 %
+    skin.  With ``skin_edge_shadow_line`` a pixel within noise of the shadow line (the
+    wall's colour scaled) stays out; the arm's own mixed outline, off that line by
+    alpha |s_perp| (here 21.6 grey levels at alpha 1), still comes back."""
+    rng = np.random.default_rng(13)
+    h, w = 240, 320
+    wall = np.array([220.0, 220.0, 220.0])
+    tone = np.array([170.0, 180.0, 195.0])  # BGR: |s - b| 68.7, off the shadow line by 21.6
+    p = EngineParams()
+    img_f, (arm_c,) = _render([(_bar(40, 80, 280, 120, angle=2.0), tone)], h, w, wall)
+    shadow = np.zeros((h, w), bool)
+    shadow[120:140, 40:160] = True  # a light cast shadow (0.9) under the arm's left half
+    shadow &= arm_c == 0
+    img_f[shadow] *= 0.9
+    img = _noisy(img_f, rng)
+    bg = np.full((h, w, 3), wall, np.float32).astype(np.uint8)
+    model = _learn(bg.astype(np.float32), rng, p)
+    fg, sh = model.foreground_and_shadow(img)
+    assert (sh > 0)[arm_c >= 1].mean() > 0.9  # the premise: the skin itself is "shadow"
+    skin = np.where(arm_c >= 1.0, 255, 0).astype(np.uint8)
+    every = np.full((h, w), 255, np.uint8)
+    off = recover_skin_outline(img, skin, every, bg, p) > 0
+    on = recover_skin_outline(img, skin, every, bg, p.with_(skin_edge_shadow_line=True)) > 0
+    r = max(1, int(round(p.skin_edge_frac * np.hypot(w, h))))
+    reach = shadow & (cv2.dilate(skin, np.ones((2 * r + 1, 2 * r + 1), np.uint8)) > 0)
+    assert off[reach].mean() > 0.5  # the problem: the shadow next to the arm unmixes as skin
+    assert on[reach].sum() <= 0.01 * reach.sum()
+    # the arm's own outline against the plain wall (right half, no shadow): the pixels at
+    # least 60 % skin come back (at 50 % the offset is 10.8, under 2 noise sigmas from 6)
+    band = (arm_c >= 0.6) & (arm_c < 1.0)
+    band[:, :170] = False
+    assert on[band].mean() >= 0.9
+    assert not on[(arm_c < 0.25) & ~shadow].any()
+
+
+def test_unmixing_skips_the_concave_corner_between_two_limbs():
+    """A forearm and a hand meeting at a right angle: with ``skin_edge_skip_concave`` no
+    recovered pixel lies in the corner the closing of the skin by the band's disc fills
+    (between two skin parts), while the straight outline elsewhere is recovered as without it."""
+    rng = np.random.default_rng(14)
+    h, w = 240, 320
+    wall = bgr("c8ccd0")
+    tone = bgr("3a312a")
+    p = EngineParams()
+    forearm = _bar(40, 100, 200, 130, angle=3.0)
+    hand = _bar(185, 30, 215, 130, angle=3.0)
+    img_f, (a_c, h_c) = _render([(forearm, tone), (hand, tone)], h, w, wall)
+    cov = np.maximum(a_c, h_c)
+    img = _noisy(img_f, rng)
+    bg = np.full((h, w, 3), wall, np.float32).astype(np.uint8)
+    skin = np.where(cov >= 1.0, 255, 0).astype(np.uint8)
+    every = np.full((h, w), 255, np.uint8)
+    r = max(1, int(round(p.skin_edge_frac * np.hypot(w, h))))
+    corner = (cv2.morphologyEx(skin, cv2.MORPH_CLOSE, cv2.getStructuringElement(
+        cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))) > 0) & (skin == 0)
+    assert corner.any()
+    base = recover_skin_outline(img, skin, every, bg, p) > 0
+    got = recover_skin_outline(img, skin, every, bg, p.with_(skin_edge_skip_concave=True)) > 0
+    assert not got[corner].any()
+    assert np.array_equal(got & ~corner, base & ~corner)
+    band = (cov >= 0.6) & (cov < 1.0)  # at 0.5, noise decides (alpha >= 0.5)
+    band[:, 170:] = False  # the forearm's outline, away from the corner
+    assert got[band].mean() >= 0.9
