@@ -221,7 +221,7 @@ class EngineParams:
     #: segment.recover_skin_outline: least |skin - background| (BGR grey levels) to unmix
     skin_edge_min_contrast: float = 20.0
     #: segment.recover_skin_outline: a pixel within skin_edge_noise of the background's shadow
-    #: line (its colour scaled) is not given back (it may be a cast shadow)
+    #: segment (its colour scaled by shadow_tau..1) is not given back (it may be a cast shadow)
     skin_edge_shadow_line: bool = False
     #: segment.recover_skin_outline: pixels the closing of the skin by the band's disc adds
     #: (between two skin parts) are not given back

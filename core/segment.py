@@ -686,15 +686,18 @@ def recover_skin_outline(
         & (res2 <= (np.float32(p.skin_edge_max_residual) * np.sqrt(n2) + p.skin_edge_noise) ** 2)
     )
     if p.skin_edge_shadow_line:
-        # a shadow of the background is the background's colour scaled, t b: a pixel within
-        # noise of that line may be a cast shadow, whatever the unmixing says (when the skin's
-        # colour is itself near a darkened background's, light skin before a light wall, the
-        # skin-background line runs along the shadow line and a shadow unmixes as skin)
+        # a cast shadow is the background's colour scaled, t b, with t in [shadow_tau, 1)
+        # (the background model's shadow test): a pixel within noise of that segment may be
+        # one, whatever the unmixing says.  When the skin's colour is itself near a darkened
+        # background's (light, low-chroma skin before a light wall) the skin-background line
+        # runs along the shadow segment and a shadow unmixes as skin.  (Very dark skin is on
+        # the same line but below shadow_tau: its mixtures of more than about half skin are
+        # darker than any shadow the model labels, and stay in.)
         c = e + b
         bb = np.maximum(np.einsum("ij,ij->i", b, b), 1e-6)
-        cb = np.einsum("ij,ij->i", c, b)
-        off2 = np.einsum("ij,ij->i", c, c) - cb * cb / bb
-        keep &= off2 > np.float32(p.skin_edge_noise) ** 2
+        t = np.einsum("ij,ij->i", c, b) / bb
+        off2 = np.einsum("ij,ij->i", c, c) - t * t * bb
+        keep &= (off2 > np.float32(p.skin_edge_noise) ** 2) | (t < p.shadow_tau) | (t >= 1.0)
     out[ys[keep], xs[keep]] = 255
     return out
 

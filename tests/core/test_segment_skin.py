@@ -100,6 +100,20 @@ def test_dark_skin_outline_before_a_light_wall_is_recovered_by_unmixing(tone):
     assert not (more > 0)[(top_c == 1) & (arm_c == 0)].any()  # the top itself
     assert (more > 0)[(top_c >= 0.75) & (arm_c <= 0.25)].mean() <= 0.05
     assert not (more > 0)[shadow].any()
+    # very dark skin lies on the wall's shadow line too, but below shadow_tau: the test
+    # against cast shadows keeps its outline where the mixture is darker than any shadow the
+    # background model labels, skin fraction a >= (1 - tau) / (1 - t_skin) (t = brightness
+    # ratio to the wall; 0.05 for noise); between 0.5 and that, a pixel is a shadow's colour
+    guarded = recover_skin_outline(
+        img, skin, cv2.bitwise_or(fg, sh), model.background_image(),
+        p.with_(skin_edge_shadow_line=True, skin_edge_skip_concave=True),
+    )
+    t_skin = float(bgr(tone) @ wall / (wall @ wall))
+    a_min = (1 - p.shadow_tau) / (1 - t_skin) + 0.05
+    sure = band & (arm_c >= a_min)
+    assert sure.sum() >= 0.7 * band.sum()
+    assert (got | (guarded > 0))[sure].mean() >= 0.95
+    assert not (guarded > 0)[shadow].any()
     # the whole step: segment_view keeps the recovered outline in the skin mask
     on = p.with_(arm_isolation=False, skin_unmix_outline=True)
     seg = segment_view(img, model, SkinModel(p), on)
