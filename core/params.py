@@ -306,6 +306,11 @@ class EngineParams:
                 raise ValueError(
                     f"EngineParams.{name}: must be in [0, 1), got {getattr(self, name)!r}"
                 )
+        k = self.shadow_rescue_open_px
+        if isinstance(k, bool) or not isinstance(k, int) or k < 0 or (k > 0 and k % 2 == 0):
+            raise ValueError(
+                f"EngineParams.shadow_rescue_open_px: expected 0 or an odd size >= 1, got {k!r}"
+            )
         if not 0 < self.shadow_tau < 1:
             raise ValueError(f"EngineParams.shadow_tau: must be in (0, 1), got {self.shadow_tau!r}")
         if self.derivative_step_frac >= 0.5:

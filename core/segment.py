@@ -532,7 +532,10 @@ def rescue_shadowed_skin(
     shaded skin, not the one- or two-pixel rims of mixed skin and wall colour
     along a lit limb's outline (measured on the default phantom: such rims
     and shaded-face specks were most of the rescued pixels, and the ragged
-    outline they gave cost elbow detections).
+    outline they gave cost elbow detections).  ``shadow_rescue_open_px`` sets the
+    opening's size apart from the clean-up's (0, the default, uses ``open_frac``);
+    on light-lab4 motion 1 (no opening), 3 and 7 px all measured worse than the
+    clean-up's 5 px (coverage 22/60/45, 48/52/44, 49/47/50 against 55/57/44).
 
     Only with the adaptive skin model, once it has been fitted: the chroma
     prior alone accepts shadows on warm surfaces (wood, beige walls).
@@ -620,7 +623,20 @@ def recover_skin_outline(
     surface next to the skin is off it), and the two colours differ enough to unmix
     (``|s - b| >= skin_edge_min_contrast`` grey levels).  A cast shadow on the
     wall is darker than the wall along ``b`` itself, not toward the skin, and
-    stays out.
+    stays out -- unless the skin's colour is itself near a darkened wall's
+    (light, low-chroma skin before a light wall, where the background model
+    takes the skin for shadow): then the skin-wall line runs along the shadow
+    line and a light cast shadow unmixes as half skin.  Two opt-in guards
+    (off by default, measured on the phantom and not yet better on all three
+    variants, see :class:`~limbscope.core.params.EngineParams`):
+    ``skin_edge_shadow_line`` leaves out pixels within ``skin_edge_noise`` of
+    the background's shadow segment ``t b``, ``t`` in ``[shadow_tau, 1)``
+    (what the background model could call a shadow; very dark skin is on the
+    same line but below ``shadow_tau``, so its mixtures of more than about
+    ``(1 - shadow_tau) / (1 - t_skin)`` skin stay in), and
+    ``skin_edge_skip_concave`` leaves out the pixels the closing of the skin
+    by the band's disc adds (between two skin parts, e.g. the corner between
+    hand and forearm: not an outline against the background).
 
     Parameters
     ----------
