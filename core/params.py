@@ -247,8 +247,13 @@ class EngineParams:
         _choice(self, "method", METHODS)
         _choice(self, "skin_filter", SKIN_FILTERS)
         _choice(self, "background", BACKGROUND_MODELS)
-        for name in ("skin_half_resolution", "arm_isolation", "skin_unmix_outline",
-                     "skin_edge_shadow_line", "skin_edge_skip_concave"):
+        for name in (
+            "skin_half_resolution",
+            "arm_isolation",
+            "skin_unmix_outline",
+            "skin_edge_shadow_line",
+            "skin_edge_skip_concave",
+        ):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(
                     f"EngineParams.{name}: expected true or false, got {getattr(self, name)!r}"
@@ -256,8 +261,11 @@ class EngineParams:
         for f in fields(self):
             v = getattr(self, f.name)
             if isinstance(v, str) or f.name in (
-                "skin_half_resolution", "arm_isolation", "skin_unmix_outline",
-                "skin_edge_shadow_line", "skin_edge_skip_concave",
+                "skin_half_resolution",
+                "arm_isolation",
+                "skin_unmix_outline",
+                "skin_edge_shadow_line",
+                "skin_edge_skip_concave",
             ):
                 continue
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):

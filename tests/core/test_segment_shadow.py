@@ -53,7 +53,7 @@ def test_rescue_opening_size_decides_which_strips_of_shaded_skin_come_back(k, ke
     strip of shaded skin comes back when it is at least k px wide (1: no opening; 0: the
     clean-up's opening, 3 px at this size; 5 takes the 4 px strip too)."""
     p, img, shadow, model, skin, strips = _scene()
-    for width, m in strips.items():
+    for m in strips.values():
         assert (shadow > 0)[m].mean() > 0.9  # the premise: the shadow test took them
     got = rescue_shadowed_skin(img, shadow, model, skin, p.with_(shadow_rescue_open_px=k)) > 0
     for width, m in strips.items():

@@ -105,7 +105,10 @@ def test_dark_skin_outline_before_a_light_wall_is_recovered_by_unmixing(tone):
     # background model labels, skin fraction a >= (1 - tau) / (1 - t_skin) (t = brightness
     # ratio to the wall; 0.05 for noise); between 0.5 and that, a pixel is a shadow's colour
     guarded = recover_skin_outline(
-        img, skin, cv2.bitwise_or(fg, sh), model.background_image(),
+        img,
+        skin,
+        cv2.bitwise_or(fg, sh),
+        model.background_image(),
         p.with_(skin_edge_shadow_line=True, skin_edge_skip_concave=True),
     )
     t_skin = float(bgr(tone) @ wall / (wall @ wall))
@@ -225,8 +228,8 @@ def test_unmixing_skips_the_concave_corner_between_two_limbs():
     skin = np.where(cov >= 1.0, 255, 0).astype(np.uint8)
     every = np.full((h, w), 255, np.uint8)
     r = max(1, int(round(p.skin_edge_frac * np.hypot(w, h))))
-    corner = (cv2.morphologyEx(skin, cv2.MORPH_CLOSE, cv2.getStructuringElement(
-        cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))) > 0) & (skin == 0)
+    disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+    corner = (cv2.morphologyEx(skin, cv2.MORPH_CLOSE, disc) > 0) & (skin == 0)
     assert corner.any()
     base = recover_skin_outline(img, skin, every, bg, p) > 0
     got = recover_skin_outline(img, skin, every, bg, p.with_(skin_edge_skip_concave=True)) > 0
