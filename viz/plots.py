@@ -23,7 +23,14 @@ from limbscope.viz.review_data import (
 )
 from numpy.typing import NDArray
 
-__all__ = ["AnglePlots", "draw_readout", "readout_values", "ANGLE_LABELS", "READOUT_LABELS"]
+__all__ = [
+    "AnglePlots",
+    "draw_readout",
+    "readout_notes",
+    "readout_values",
+    "ANGLE_LABELS",
+    "READOUT_LABELS",
+]
 
 ANGLE_LABELS = {
     "shoulder_yaw_deg": "shoulder yaw",
@@ -231,6 +238,35 @@ def readout_values(g: FrameGeometry, degree: str = " deg") -> list[tuple[str, st
     return out
 
 
+#: Elbow angle above which the readout warns that shoulder roll is imprecise.  Roll
+#: is the forearm's direction about the humerus: a centre error moves it by an
+#: angle proportional to ``1 / sin(180 - elbow angle)``, which at 150 degrees is
+#: twice its value at a right-angled elbow (FORMATS.md leaves roll undefined
+#: above 160).
+ROLL_IMPRECISE_ELBOW_ANGLE_DEG = 150.0
+
+
+def readout_notes(g: FrameGeometry) -> list[str]:
+    """Short warnings about values of frame ``g`` that are shown but weak, or missing for a reason.
+
+    * shoulder roll with the arm nearly straight (see
+      :data:`ROLL_IMPRECISE_ELBOW_ANGLE_DEG`);
+    * wrist roll missing although the elbow and wrist were found: the palm
+      was not measured in this frame (the engine reports wrist roll only from
+      the palm).
+    """
+    notes = []
+    angle = g.angles.get("elbow_angle_deg", math.nan)
+    roll = g.angles.get("shoulder_roll_deg", math.nan)
+    if math.isfinite(roll) and math.isfinite(angle) and angle > ROLL_IMPRECISE_ELBOW_ANGLE_DEG:
+        factor = 1.0 / math.sin(math.radians(180.0 - angle))
+        notes.append(f"shoulder roll: arm nearly straight (error x{factor:.1f})")
+    both = g.ellipses.get("elbow") is not None and g.ellipses.get("wrist") is not None
+    if both and not math.isfinite(g.angles.get("wrist_roll_deg", math.nan)):
+        notes.append("wrist roll: palm not measured in this frame")
+    return notes
+
+
 def draw_readout(g: FrameGeometry, size: tuple[int, int], *, title: str = "") -> NDArray:
     """The current angles and bone lengths as a text panel.
 
@@ -258,6 +294,7 @@ def draw_readout(g: FrameGeometry, size: tuple[int, int], *, title: str = "") ->
     missing = [j for j in JOINTS if g.ellipses[j] is None]
     if missing:
         lines.append((f"not estimated: {', '.join(missing)}", "", (30, 30, 210)))
+    lines += [(note, "", (30, 30, 210)) for note in readout_notes(g)]
     step = h / (len(lines) + 0.5)
     scale = max(0.3, min(0.55, step / 30, w / 640))
     for i, (label, value, col) in enumerate(lines):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from types import SimpleNamespace
 
 import numpy as np
@@ -236,3 +237,26 @@ def test_overlays_land_on_the_rendered_arm(phantom):
             out = draw_overlays(img, cam, g, truth=t, style=OverlayStyle(label=False))
             assert (out != img).any()
     assert checked >= 0.8 * 2 * len(data) * len(session.camera_names)  # most joints in view
+
+
+@pytest.mark.parametrize(
+    ("angle", "roll", "wrist_roll", "expected"),
+    [
+        (120.0, 30.0, 5.0, []),
+        (155.0, 30.0, 5.0, ["shoulder roll: arm nearly straight (error x2.4)"]),
+        (155.0, math.nan, 5.0, []),  # no roll shown: nothing to warn about
+        (120.0, 30.0, math.nan, ["wrist roll: palm not measured in this frame"]),
+    ],
+)
+def test_readout_notes(data, angle, roll, wrist_roll, expected):
+    import dataclasses
+
+    from limbscope.viz.plots import readout_notes
+
+    g = data.frame(0)
+    angles = {**g.angles, "elbow_angle_deg": angle, "shoulder_roll_deg": roll,
+              "wrist_roll_deg": wrist_roll}
+    assert readout_notes(dataclasses.replace(g, angles=angles)) == expected
+    # a missing wrist is said by "not estimated", not as an unmeasured palm
+    no_wrist = dataclasses.replace(g, angles=angles, ellipses={**g.ellipses, "wrist": None})
+    assert readout_notes(no_wrist) == [n for n in expected if not n.startswith("wrist")]
