@@ -532,7 +532,10 @@ def rescue_shadowed_skin(
     shaded skin, not the one- or two-pixel rims of mixed skin and wall colour
     along a lit limb's outline (measured on the default phantom: such rims
     and shaded-face specks were most of the rescued pixels, and the ragged
-    outline they gave cost elbow detections).
+    outline they gave cost elbow detections).  ``shadow_rescue_open_px`` sets the
+    opening's size apart from the clean-up's (0, the default, uses ``open_frac``);
+    on light-lab4 motion 1 (no opening), 3 and 7 px all measured worse than the
+    clean-up's 5 px (coverage 22/60/45, 48/52/44, 49/47/50 against 55/57/44).
 
     Only with the adaptive skin model, once it has been fitted: the chroma
     prior alone accepts shadows on warm surfaces (wood, beige walls).
@@ -578,7 +581,7 @@ def rescue_shadowed_skin(
     d = _rg(cell[ok]) - _rg(background.background_image().reshape(-1, 3).take(ys * W + xs, axis=0))
     far = np.einsum("ij,ij->i", d, d) >= np.float32(p.shadow_skin_min_shift) ** 2
     out[ys[far], xs[far]] = 255
-    k = p.scaled((W, H)).open_px
+    k = p.shadow_rescue_open_px or p.scaled((W, H)).open_px
     if k > 1 and far.any():
         # a strip thinner than the clean-up's opening is a rim of mixed skin / wall pixels
         # along a lit limb's outline, not shaded skin: only whole regions come back
@@ -620,7 +623,20 @@ def recover_skin_outline(
     surface next to the skin is off it), and the two colours differ enough to unmix
     (``|s - b| >= skin_edge_min_contrast`` grey levels).  A cast shadow on the
     wall is darker than the wall along ``b`` itself, not toward the skin, and
-    stays out.
+    stays out -- unless the skin's colour is itself near a darkened wall's
+    (light, low-chroma skin before a light wall, where the background model
+    takes the skin for shadow): then the skin-wall line runs along the shadow
+    line and a light cast shadow unmixes as half skin.  Two opt-in guards
+    (off by default, measured on the phantom and not yet better on all three
+    variants, see :class:`~limbscope.core.params.EngineParams`):
+    ``skin_edge_shadow_line`` leaves out pixels within ``skin_edge_noise`` of
+    the background's shadow segment ``t b``, ``t`` in ``[shadow_tau, 1)``
+    (what the background model could call a shadow; very dark skin is on the
+    same line but below ``shadow_tau``, so its mixtures of more than about
+    ``(1 - shadow_tau) / (1 - t_skin)`` skin stay in), and
+    ``skin_edge_skip_concave`` leaves out the pixels the closing of the skin
+    by the band's disc adds (between two skin parts, e.g. the corner between
+    hand and forearm: not an outline against the background).
 
     Parameters
     ----------
@@ -653,6 +669,11 @@ def recover_skin_outline(
     seed = _without_small(seed, px.min_component_px)
     near = cv2.dilate(seed, _ellipse(k))
     cand = cv2.bitwise_and(cv2.subtract(candidates, skin), near)
+    if p.skin_edge_skip_concave:
+        # pixels enclosed between two skin parts within the band (a concave corner, the gap
+        # between hand and forearm) are not outline pixels against the background: the
+        # closing of the seed by the band's disc marks them
+        cand = cv2.subtract(cand, cv2.morphologyEx(seed, cv2.MORPH_CLOSE, _ellipse(k)))
     nz = cv2.findNonZero(cand)
     if nz is None:
         return out
@@ -680,6 +701,19 @@ def recover_skin_outline(
         & (alpha <= p.skin_edge_max_alpha)
         & (res2 <= (np.float32(p.skin_edge_max_residual) * np.sqrt(n2) + p.skin_edge_noise) ** 2)
     )
+    if p.skin_edge_shadow_line:
+        # a cast shadow is the background's colour scaled, t b, with t in [shadow_tau, 1)
+        # (the background model's shadow test): a pixel within noise of that segment may be
+        # one, whatever the unmixing says.  When the skin's colour is itself near a darkened
+        # background's (light, low-chroma skin before a light wall) the skin-background line
+        # runs along the shadow segment and a shadow unmixes as skin.  (Very dark skin is on
+        # the same line but below shadow_tau: its mixtures of more than about half skin are
+        # darker than any shadow the model labels, and stay in.)
+        c = e + b
+        bb = np.maximum(np.einsum("ij,ij->i", b, b), 1e-6)
+        t = np.einsum("ij,ij->i", c, b) / bb
+        off2 = np.einsum("ij,ij->i", c, c) - t * t * bb
+        keep &= (off2 > np.float32(p.skin_edge_noise) ** 2) | (t < p.shadow_tau) | (t >= 1.0)
     out[ys[keep], xs[keep]] = 255
     return out
 
