@@ -54,7 +54,6 @@ Additions of ``method="default"`` (each measurable against the thesis path)
 
 from __future__ import annotations
 
-import itertools
 from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -446,21 +445,25 @@ def _hits_near(
     fr: _Frame, m: NDArray, normal: NDArray, rmax: float
 ) -> tuple[NDArray | None, NDArray | None]:
     """:func:`ray_contour_hits` on the contour segments within ``rmax`` of ``m`` only."""
-    near = np.asarray(fr.c_tree.query_ball_point(m, rmax), dtype=np.int64)
-    if near.size == 0:
+    seg = _segments_near(fr.contour, m[None, :], rmax)
+    if seg.size == 0:
         return None, None
-    return ray_contour_hits(fr.contour, m, normal, _segments_at(near, len(fr.contour)))
+    return ray_contour_hits(fr.contour, m, normal, seg)
 
 
-def _segments_at(near: NDArray, n: int) -> NDArray:
-    """Sorted indices of the contour segments (of ``n``) that start or end at a point of ``near``.
+def _segments_near(contour: NDArray, centres: NDArray, rmax: float) -> NDArray:
+    """Sorted indices of the contour segments with an end within ``rmax`` of a point of ``centres``.
 
-    The same set as ``np.unique(np.concatenate([near, (near - 1) % n]))``, by marking.
+    Segment ``i`` runs from contour point ``i`` to point ``i + 1`` (cyclically).
+    The distances are tested as a ball query of a KD-tree tests them
+    (``dx^2 + dy^2 <= rmax^2``), for all ``(R, 2)`` centres against all contour
+    points at once: a few hundred contour points, where building and querying
+    a tree per frame cost several times more.  Empty when no point is that near.
     """
-    mark = np.zeros(n, bool)
-    mark[near] = True
-    mark[(near - 1) % n] = True
-    return np.flatnonzero(mark)
+    dx = contour[None, :, 0] - centres[:, :1]
+    dy = contour[None, :, 1] - centres[:, 1:]
+    near = (dx * dx + dy * dy <= rmax * rmax).any(axis=0)  # (C,)
+    return np.flatnonzero(near | np.roll(near, -1))  # segment i ends at point i + 1
 
 
 def _normal_at(fr: _Frame, i: int) -> NDArray:
@@ -631,11 +634,9 @@ def _chord_midpoints(fr: _Frame, idx: NDArray, n: int = 10) -> NDArray:
     sel = idx[np.linspace(0, len(idx) - 1, min(n, len(idx))).round().astype(int)]
     P = fr.med.points[sel]
     rmax = 3.0 * max(float(np.max(fr.med.radius)), 1.0)
-    near = fr.c_tree.query_ball_point(P, rmax)
-    near = np.fromiter(itertools.chain.from_iterable(near), np.int64)
-    if near.size == 0:
+    seg = _segments_near(fr.contour, P, rmax)
+    if seg.size == 0:
         return P
-    seg = _segments_at(near, len(fr.contour))
     N = _normals_at(fr, sel)
     a0, a1 = fr.contour[seg, 0], fr.contour[seg, 1]  # (S,)
     nxt = fr.contour[(seg + 1) % len(fr.contour)]
