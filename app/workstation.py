@@ -41,8 +41,7 @@ except ImportError as exc:  # the optional extra is missing
 from limbscope.app.review_model import ReviewModel, open_review
 from limbscope.viz.frame_source import FrameSource
 from limbscope.viz.overlays import OverlayStyle, blank_view, draw_overlays
-from limbscope.viz.plots import READOUT_LABELS, AnglePlots, readout_notes, readout_values
-from limbscope.viz.review_data import JOINTS
+from limbscope.viz.plots import READOUT_LABELS, AnglePlots, readout_footer, readout_values
 from limbscope.viz.scene import ReviewScene, SceneStyle
 
 # plain VTK (viz.scene), not pyvistaqt: pyvistaqt imports pyvista.plotting and with it
@@ -496,9 +495,7 @@ class _Readout(QtWidgets.QWidget):
         for key, _, text in readout_values(g, "\N{DEGREE SIGN}"):
             self._set(self._values[key], text or "gap")
             self._set_colour(self._values[key], text is None)
-        missing = [j for j in JOINTS if g.ellipses[j] is None]
-        lines = [f"not estimated: {', '.join(missing)}"] if missing else []
-        self._set(self._missing, "\n".join(lines + readout_notes(g)))
+        self._set(self._missing, "\n".join(readout_footer(g)))
 
     def text(self) -> str:
         """Everything shown, one label a line (tests)."""

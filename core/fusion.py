@@ -424,11 +424,12 @@ class FrameFusion:
             ):
                 continue
             anchored.add(j)
-            redo = set(rec.rejected.get(j, ())) | {
-                n for n in self.rig.names if points[j][n] is None
-            }
             if j in RECUT_JOINTS:
                 redo = set(self.rig.names)
+            else:
+                redo = set(rec.rejected.get(j, ())) | {
+                    n for n in self.rig.names if points[j][n] is None
+                }
             self._remeasure(observations, points, j, c, redo)
         known: dict[str, NDArray | None] = {
             k: (centres[k] if k in anchored else None) for k in JOINTS

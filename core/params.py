@@ -23,6 +23,14 @@ from typing import Any
 METHODS = ("thesis", "default")
 SKIN_FILTERS = ("thesis_hsv", "chroma", "adaptive", "none")
 BACKGROUND_MODELS = ("mog2", "gaussian")
+#: The switches of :class:`EngineParams` (true or false; not numbers).
+_BOOL_FIELDS = (
+    "skin_half_resolution",
+    "arm_isolation",
+    "skin_unmix_outline",
+    "skin_edge_shadow_line",
+    "skin_edge_skip_concave",
+)
 
 #: Reference image size of the thesis' pixel thresholds (section 4.4: 640 x 480).
 REFERENCE_SIZE = (640, 480)
@@ -242,7 +250,6 @@ class EngineParams:
     head_radius_ratio: float = 1.2
     head_half_width_scale: float = 1.5
     neck_length_scale: float = 1.8
-    # head
     #: segment.remove_head: the trunk (head, neck, torso) is the part of the person this many
     #: limb radii thick that holds its thickest point; the head is searched at its top
     head_trunk_ratio: float = 1.0
@@ -255,26 +262,14 @@ class EngineParams:
         _choice(self, "method", METHODS)
         _choice(self, "skin_filter", SKIN_FILTERS)
         _choice(self, "background", BACKGROUND_MODELS)
-        for name in (
-            "skin_half_resolution",
-            "arm_isolation",
-            "skin_unmix_outline",
-            "skin_edge_shadow_line",
-            "skin_edge_skip_concave",
-        ):
+        for name in _BOOL_FIELDS:
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(
                     f"EngineParams.{name}: expected true or false, got {getattr(self, name)!r}"
                 )
         for f in fields(self):
             v = getattr(self, f.name)
-            if isinstance(v, str) or f.name in (
-                "skin_half_resolution",
-                "arm_isolation",
-                "skin_unmix_outline",
-                "skin_edge_shadow_line",
-                "skin_edge_skip_concave",
-            ):
+            if isinstance(v, str) or f.name in _BOOL_FIELDS:
                 continue
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
                 raise ValueError(f"EngineParams.{f.name}: expected a finite number, got {v!r}")

@@ -914,7 +914,8 @@ def remove_head(
     crop = fill_holes(cv2.morphologyEx(crop, cv2.MORPH_CLOSE, _ellipse(k_close // f | 1)))
     dt = cv2.distanceTransform(crop, cv2.DIST_L2, 3)[1:-1, 1:-1]
     sk = skin[y : y + h, x : x + w]
-    dts = cv2.distanceTransform(_shrink(sk, sw, sh), cv2.DIST_L2, 3)
+    sk_small = _shrink(sk, sw, sh)
+    dts = cv2.distanceTransform(sk_small, cv2.DIST_L2, 3)
     ridge = (dts >= cv2.dilate(dts, np.ones((3, 3), np.uint8))) & (dts > 1.5 / f)
     if not ridge.any():
         return skin, None
@@ -937,25 +938,17 @@ def remove_head(
         left = cv2.subtract(trunk, gone)
         if cv2.countNonZero(left):
             search = left
-    # the trunk's extent along "up" from its outline (cheaper than all pixels)
-    cs, _ = cv2.findContours(search, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-    pts = np.vstack([c.reshape(-1, 2) for c in cs]).astype(float)
-    height = pts @ up
-    top_h = height.max() - p.head_top_frac * (height.max() - height.min())
     across_dir = np.array([-up[1], up[0]])
-    band = cv2.bitwise_and(_band(sw, sh, up, across_dir, top_h, height.max() + 1), search)
+    band = cv2.bitwise_and(_top_band(search, up, across_dir, p.head_top_frac), search)
     _, r_h, _, loc = cv2.minMaxLoc(dt, mask=band)
     # the person's top, trunk or not: there the head is hair the trunk lost (a face and
     # neck as light as the wall, missing from the foreground) unless it is skin (a hand)
-    cs, _ = cv2.findContours(crop[1:-1, 1:-1], cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-    pts = np.vstack([c.reshape(-1, 2) for c in cs]).astype(float)
-    height = pts @ up
-    top_h = height.max() - p.head_top_frac * (height.max() - height.min())
-    _, r_a, _, loc_a = cv2.minMaxLoc(dt, mask=_band(sw, sh, up, across_dir, top_h, height.max() + 1))
+    person = crop[1:-1, 1:-1]
+    _, r_a, _, loc_a = cv2.minMaxLoc(dt, mask=_top_band(person, up, across_dir, p.head_top_frac))
     lost = (
         r_a >= p.head_radius_ratio * limb_r
         and not trunk[loc_a[1], loc_a[0]]
-        and not _shrink(sk, sw, sh)[loc_a[1], loc_a[0]]
+        and not sk_small[loc_a[1], loc_a[0]]
     )
     if lost:
         r_h, loc = r_a, loc_a
@@ -978,11 +971,13 @@ def remove_head(
         float(c @ across_dir) + p.head_half_width_scale * r_h,
     )
     kill = cv2.bitwise_and(kill, side)
-    near = cv2.dilate(trunk, _ellipse(k_close // f | 1))
-    near = cv2.resize(near, (sw * f, sh * f), interpolation=cv2.INTER_NEAREST)
-    if near.shape != (h, w):
-        near = cv2.copyMakeBorder(near, 0, h - near.shape[0], 0, w - near.shape[1], cv2.BORDER_REPLICATE)
     if not lost:
+        near = cv2.dilate(trunk, _ellipse(k_close // f | 1))
+        near = cv2.resize(near, (sw * f, sh * f), interpolation=cv2.INTER_NEAREST)
+        if near.shape != (h, w):
+            near = cv2.copyMakeBorder(
+                near, 0, h - near.shape[0], 0, w - near.shape[1], cv2.BORDER_REPLICATE
+            )
         kill = cv2.bitwise_and(kill, near)
     if protect is not None:
         kill = cv2.bitwise_and(kill, cv2.bitwise_not(protect[y : y + h, x : x + w]))
@@ -995,6 +990,17 @@ def _shrink(m: NDArray, w: int, h: int) -> NDArray:
     if m.shape == (h, w):
         return m
     return cv2.compare(cv2.resize(m, (w, h), interpolation=cv2.INTER_AREA), 127, cv2.CMP_GT)
+
+
+def _top_band(mask: NDArray, up: NDArray, across: NDArray, frac: float) -> NDArray:
+    """The band of ``mask``'s frame holding the top ``frac`` of its extent along ``up``.
+
+    The extent is measured on the outline (cheaper than all pixels).
+    """
+    cs, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    height = np.vstack([c.reshape(-1, 2) for c in cs]).astype(float) @ up
+    top = height.max() - frac * (height.max() - height.min())
+    return _band(mask.shape[1], mask.shape[0], up, across, top, height.max() + 1)
 
 
 def _band(w: int, h: int, d: NDArray, e: NDArray, lo: float, hi: float) -> NDArray:

@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 __all__ = [
     "AnglePlots",
     "draw_readout",
+    "readout_footer",
     "readout_notes",
     "readout_values",
     "ANGLE_LABELS",
@@ -267,6 +268,13 @@ def readout_notes(g: FrameGeometry) -> list[str]:
     return notes
 
 
+def readout_footer(g: FrameGeometry) -> list[str]:
+    """Lines under the readout's values: the joints not estimated, then :func:`readout_notes`."""
+    missing = [j for j in JOINTS if g.ellipses[j] is None]
+    lines = [f"not estimated: {', '.join(missing)}"] if missing else []
+    return lines + readout_notes(g)
+
+
 def draw_readout(g: FrameGeometry, size: tuple[int, int], *, title: str = "") -> NDArray:
     """The current angles and bone lengths as a text panel.
 
@@ -291,10 +299,7 @@ def draw_readout(g: FrameGeometry, size: tuple[int, int], *, title: str = "") ->
     lines.append((f"frame {g.frame}", f"t = {g.time_s:.2f} s", dark))
     for _, label, text in readout_values(g):
         lines.append((label, text or "gap", dark if text else gap))
-    missing = [j for j in JOINTS if g.ellipses[j] is None]
-    if missing:
-        lines.append((f"not estimated: {', '.join(missing)}", "", (30, 30, 210)))
-    lines += [(note, "", (30, 30, 210)) for note in readout_notes(g)]
+    lines += [(line, "", (30, 30, 210)) for line in readout_footer(g)]
     step = h / (len(lines) + 0.5)
     scale = max(0.3, min(0.55, step / 30, w / 640))
     for i, (label, value, col) in enumerate(lines):
