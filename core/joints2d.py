@@ -71,6 +71,7 @@ from limbscope.core.medial import (
 from limbscope.core.params import EngineParams
 from limbscope.core.segment import (
     BackgroundModel,
+    Segmentation,
     SkinModel,
     segment_view,
     side_direction,
@@ -963,6 +964,11 @@ class ViewTracker:
         )
         self.up_dir = up_direction(camera_model) if camera_model is not None else None
         self.last_segmentation = None
+        # the head prior: recent consistent heads' radii, the last head's centre, and the
+        # frames since the last consistent head (EngineParams.head_prior)
+        self._head_radii: deque[float] = deque(maxlen=int(self.params.head_prior_history))
+        self._head_centre: NDArray | None = None
+        self._head_misses = 0
 
     def learn_background(self, frames: Iterable[NDArray]) -> None:
         """Learn the background model from the session's background frames (thesis 4.6.1)."""
@@ -978,6 +984,10 @@ class ViewTracker:
         if predicted and self.params.method != "thesis":
             vals = [np.asarray(v, float) for v in predicted.values() if v is not None]
             hints = np.array(vals).reshape(-1, 2) if vals else None
+        use_prior = self.params.head_prior and self.params.method != "thesis"
+        prior = None
+        if use_prior and self._head_centre is not None and self._head_radii:
+            prior = (self._head_centre, float(np.median(self._head_radii)))
         seg = segment_view(
             image,
             self.background,
@@ -987,10 +997,30 @@ class ViewTracker:
             previous=self.state.mask,
             side_dir=self.side_dir,
             up_dir=self.up_dir,
+            head_prior=prior,
         )
         self.last_segmentation = seg
+        if use_prior:
+            self._carry_head(seg)
         head = None if seg.head is None else seg.head[0]
         return self.observe(frame, seg.arm, predicted, isolation=seg.rule, head_px=head)
+
+    def _carry_head(self, seg: Segmentation) -> None:
+        """Update the head prior: a measured head (consistent with the prior, or the first)
+        joins it; a head found near the prior moves its centre only; the prior is dropped
+        after ``head_prior_frames`` frames without a measured head."""
+        if seg.head is not None and seg.head_fit == "measured":
+            self._head_radii.append(float(seg.head[1]))
+            self._head_centre = np.asarray(seg.head[0], float)
+            self._head_misses = 0
+            return
+        if seg.head is not None and seg.head_fit == "prior":
+            self._head_centre = np.asarray(seg.head[0], float)
+        self._head_misses += 1
+        if self._head_misses > self.params.head_prior_frames:
+            self._head_radii.clear()
+            self._head_centre = None
+            self._head_misses = 0
 
     def observe(
         self,

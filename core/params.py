@@ -30,6 +30,7 @@ _BOOL_FIELDS = (
     "skin_unmix_outline",
     "skin_edge_shadow_line",
     "skin_edge_skip_concave",
+    "head_prior",
 )
 
 #: Reference image size of the thesis' pixel thresholds (section 4.4: 640 x 480).
@@ -166,6 +167,13 @@ class EngineParams:
         The trunk (torso, neck, head; not a raised hand) is the part of the
         person at least ``head_trunk_ratio`` limb radii thick; the head is
         searched at its top and removed only within it.
+    head_prior, head_prior_ratio, head_prior_shift, head_prior_history, head_prior_frames
+        Per-view head prior (:class:`limbscope.core.joints2d.ViewTracker`):
+        a head fit whose radius differs from the recent heads' median by more
+        than ``head_prior_ratio`` or whose centre moved more than
+        ``head_prior_shift`` prior radii is replaced by the thick point nearest
+        the prior centre; the prior is dropped after ``head_prior_frames``
+        frames without a consistent head.
     prediction_radius_frac : float
         A predicted joint is used only if it lies within this fraction of the
         medial length from the medial line (default method).
@@ -253,6 +261,23 @@ class EngineParams:
     #: segment.remove_head: the trunk (head, neck, torso) is the part of the person this many
     #: limb radii thick that holds its thickest point; the head is searched at its top
     head_trunk_ratio: float = 1.0
+    #: ViewTracker / segment.remove_head: a per-view head prior carried between frames (the
+    #: last consistent head's centre, the median radius of the recent consistent heads): a
+    #: head fit far from it (a forearm across the face swells the fitted circle, a hand
+    #: raised over the head is taken for it) is replaced by the foreground's thick point
+    #: nearest the prior centre.  Not in the thesis (which keeps the whole silhouette)
+    head_prior: bool = True
+    #: a fitted head is consistent with the prior when its radius is within this ratio of
+    #: the prior's (either way) ...  (default phantom, dd21af8: a free head's radius varies
+    #: by 5 % between frames; a forearm across the face swells it by 15-45 %)
+    head_prior_ratio: float = 1.15
+    #: ... and its centre within this many prior radii of the prior centre (free head: 0.1)
+    head_prior_shift: float = 0.25
+    #: the prior radius is the median of this many recent consistent heads
+    head_prior_history: int = 15
+    #: the prior is dropped after this many frames without a consistent head (the person
+    #: left or turned; a wrong prior is not kept for good)
+    head_prior_frames: int = 60
     prediction_radius_frac: float = 0.15
     elbow_length_ratio: float = 0.56
     wrist_min_depth_frac: float = 0.12
@@ -290,6 +315,7 @@ class EngineParams:
             "head_half_width_scale",
             "neck_length_scale",
             "head_trunk_ratio",
+            "head_prior_shift",
             "limb_branch_radii",
             "limb_turn_deg",
             "skin_edge_max_alpha",
@@ -334,6 +360,14 @@ class EngineParams:
             raise ValueError("EngineParams.skin_hue_min_deg: must be below skin_hue_max_deg")
         if self.skin_min_chroma >= self.skin_max_chroma:
             raise ValueError("EngineParams.skin_min_chroma: must be below skin_max_chroma")
+        if self.head_prior_ratio <= 1:
+            raise ValueError(
+                f"EngineParams.head_prior_ratio: must be > 1, got {self.head_prior_ratio!r}"
+            )
+        for name in ("head_prior_history", "head_prior_frames"):
+            v = getattr(self, name)
+            if int(v) != v or v < 1:
+                raise ValueError(f"EngineParams.{name}: must be an integer >= 1, got {v!r}")
         for name in ("skin_adapt_iterations", "skin_min_samples"):
             v = getattr(self, name)
             if int(v) != v or v < 0:

@@ -852,6 +852,8 @@ def remove_head(
     image_size: tuple[int, int] | None = None,
     protect: NDArray | None = None,
     avoid: NDArray | None = None,
+    prior: tuple[NDArray, float] | None = None,
+    fit: list[str] | None = None,
 ) -> tuple[NDArray, tuple[NDArray, float] | None]:
     """Remove the head and neck from a skin mask (face and neck are skin too).
 
@@ -879,6 +881,17 @@ def remove_head(
     lie lower or farther out, and a hand raised over the head, outside the
     trunk, stays.
 
+    With a ``prior`` head (this view's recent heads), a head whose radius is
+    not within ``head_prior_ratio`` of the prior radius (either way) or whose
+    centre lies more than ``head_prior_shift`` prior radii from the prior
+    centre is not this head (a forearm across the face swells the fitted
+    circle and drags it to the arm; a hand raised over the head tops the
+    trunk): the head is then the foreground point at least ``1 /
+    head_prior_ratio`` prior radii thick that is nearest the prior centre,
+    its radius capped at the prior radius (the arm merged with the head
+    thickens it); with no such point within ``head_prior_ratio`` prior radii
+    of the prior centre, the head found without the prior stands.
+
     Limits: a forearm held in front of the face is part of the trunk there
     and is cut where it crosses the head band; a neck thinner than the limbs
     in the foreground leaves the head out of the trunk.
@@ -892,6 +905,13 @@ def remove_head(
         on the head stays part of the arm).
     avoid : (H, W) uint8 0/255, optional
         Pixels that are not the head's top (the previous frame's arm mask).
+    prior : ((2,) centre, radius), optional
+        The head expected in this frame (pixels of ``skin``).
+    fit : list, optional
+        Receives how the head was found: ``"measured"`` (no prior, or
+        consistent with it), ``"prior"`` (the thick point nearest the prior
+        centre), ``"inconsistent"`` (far from the prior, nothing near it), or
+        ``"none"``.
 
     Returns
     -------
@@ -952,11 +972,30 @@ def remove_head(
     )
     if lost:
         r_h, loc = r_a, loc_a
-    if r_h <= 0 or r_h < p.head_radius_ratio * limb_r:
-        return skin, None
+    found = r_h > 0 and r_h >= p.head_radius_ratio * limb_r
     r_h *= f
-    loc = (loc[0] * f + (f - 1) / 2, loc[1] * f + (f - 1) / 2)
-    c = np.array(loc, float)
+    c = np.array((loc[0] * f + (f - 1) / 2, loc[1] * f + (f - 1) / 2), float)
+    how = "measured" if found else "none"
+    if prior is not None:
+        pc, pr = np.asarray(prior[0], float) - [x, y], float(prior[1])
+        consistent = (
+            found
+            and 1 / p.head_prior_ratio <= r_h / pr <= p.head_prior_ratio
+            and float(np.hypot(*(c - pc))) <= p.head_prior_shift * pr
+        )
+        if not consistent:
+            near = _near_prior(dt, pc, pr, f, p.head_prior_ratio)
+            if near is not None:
+                c, r_h, (i, j) = near
+                r_h = min(r_h, pr)
+                lost = not trunk[j, i]
+                how = "prior"
+            elif found:
+                how = "inconsistent"
+    if fit is not None:
+        fit.append(how)
+    if how == "none":
+        return skin, None
     # the head-and-neck band: from above the head down to the neck base, +- half-width
     # (the whole head with the face, which protrudes from the skull's inscribed circle);
     # within the trunk (a hand raised over the head is not cut off), with a margin for the nose
@@ -984,6 +1023,23 @@ def remove_head(
     out = skin.copy()
     out[y : y + h, x : x + w] = cv2.bitwise_and(sk, cv2.bitwise_not(kill))
     return out, (c + np.array([x, y], float), float(r_h))
+
+
+def _near_prior(
+    dt: NDArray, centre: NDArray, radius: float, f: int, ratio: float
+) -> tuple[NDArray, float, tuple[int, int]] | None:
+    """The point of ``dt`` (distance transform at 1/``f`` scale) at least ``radius / ratio``
+    thick (full-scale pixels) nearest ``centre``, within ``ratio * radius`` of it: full-scale
+    position, thickness and (column, row) in ``dt``; None when there is none."""
+    ys, xs = np.nonzero(dt * f >= radius / ratio)
+    if not len(xs):
+        return None
+    pts = np.column_stack([xs, ys]) * f + (f - 1) / 2
+    d = np.hypot(*(pts - centre).T)
+    k = int(np.argmin(d))
+    if d[k] > ratio * radius:
+        return None
+    return pts[k].astype(float), float(dt[ys[k], xs[k]]) * f, (int(xs[k]), int(ys[k]))
 
 
 def _shrink(m: NDArray, w: int, h: int) -> NDArray:
@@ -1346,6 +1402,8 @@ class Segmentation:
     arm : (H, W) uint8         the studied arm's component
     rule : str                 which :func:`isolate_arm` rule chose it
     head : ((2,) centre, radius) or None   the head found by :func:`remove_head`
+    head_fit : str             how: "measured", "prior", "inconsistent", "none" (see
+                               :func:`remove_head`); "" when no head was searched
     """
 
     foreground: NDArray
@@ -1353,6 +1411,7 @@ class Segmentation:
     arm: NDArray
     rule: str
     head: tuple[NDArray, float] | None = None
+    head_fit: str = ""
 
 
 def segment_view(
@@ -1365,10 +1424,13 @@ def segment_view(
     previous: NDArray | None = None,
     side_dir: NDArray | None = None,
     up_dir: NDArray | None = None,
+    head_prior: tuple[NDArray, float] | None = None,
 ) -> Segmentation:
     """Background removal, skin filter, clean-up and arm isolation of one frame.
 
-    Thesis 4.6.1-4.6.2: silhouette = foreground AND skin.
+    Thesis 4.6.1-4.6.2: silhouette = foreground AND skin.  ``head_prior``
+    (image pixels, centre and radius) is the head this view expects
+    (:func:`remove_head`'s ``prior``).
     """
     p = params or EngineParams()
     fg, shadow = background.foreground_and_shadow(image)
@@ -1403,8 +1465,12 @@ def segment_view(
     hints = None if hints_px is None else np.asarray(hints_px, float).reshape(-1, 2) - [x0, y0]
     prev = None if previous is None else previous[box]
     protect = _protected(prev, hints, fg_c.shape, p, size)
+    prior = None
+    if head_prior is not None:
+        prior = (np.asarray(head_prior[0], float) - [x0, y0], float(head_prior[1]))
+    fit: list[str] = []
     body, head = remove_head(
-        skin_c, fg_c, up_dir, p, image_size=size, protect=protect, avoid=prev
+        skin_c, fg_c, up_dir, p, image_size=size, protect=protect, avoid=prev, prior=prior, fit=fit
     )
     midline = None if head is None else head[0]
     arm[box], rule = isolate_arm(
@@ -1413,7 +1479,9 @@ def segment_view(
     if head is not None:
         rule += " (head removed)"
         head = (head[0] + np.array([x0, y0], float), head[1])
-    return Segmentation(foreground=fg, skin=skin, arm=arm, rule=rule, head=head)
+    return Segmentation(
+        foreground=fg, skin=skin, arm=arm, rule=rule, head=head, head_fit=fit[0] if fit else "none"
+    )
 
 
 def _opened_box(fg: NDArray) -> tuple[int, int, int, int]:
