@@ -969,6 +969,7 @@ class ViewTracker:
         self._head_radii: deque[float] = deque(maxlen=int(self.params.head_prior_history))
         self._head_centre: NDArray | None = None
         self._head_misses = 0
+        self._head_template: tuple[NDArray, NDArray] | None = None
 
     def learn_background(self, frames: Iterable[NDArray]) -> None:
         """Learn the background model from the session's background frames (thesis 4.6.1)."""
@@ -998,6 +999,7 @@ class ViewTracker:
             side_dir=self.side_dir,
             up_dir=self.up_dir,
             head_prior=prior,
+            head_template=self._head_template if prior is not None else None,
         )
         self.last_segmentation = seg
         if use_prior:
@@ -1010,6 +1012,8 @@ class ViewTracker:
         joins it; a head found near the prior moves its centre only; the prior is dropped
         after ``head_prior_frames`` frames without a measured head."""
         if seg.head is not None and seg.head_fit == "measured":
+            if seg.head_template is not None and self.params.head_prior_template:
+                self._head_template = seg.head_template
             self._head_radii.append(float(seg.head[1]))
             self._head_centre = np.asarray(seg.head[0], float)
             self._head_misses = 0
@@ -1020,6 +1024,7 @@ class ViewTracker:
         if self._head_misses > self.params.head_prior_frames:
             self._head_radii.clear()
             self._head_centre = None
+            self._head_template = None
             self._head_misses = 0
 
     def observe(

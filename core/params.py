@@ -31,6 +31,7 @@ _BOOL_FIELDS = (
     "skin_edge_shadow_line",
     "skin_edge_skip_concave",
     "head_prior",
+    "head_prior_template",
 )
 
 #: Reference image size of the thesis' pixel thresholds (section 4.4: 640 x 480).
@@ -278,6 +279,10 @@ class EngineParams:
     #: the prior is dropped after this many frames without a consistent head (the person
     #: left or turned; a wrong prior is not kept for good)
     head_prior_frames: int = 60
+    #: with the prior, only the head-and-neck skin removed in the last frame whose arm stayed
+    #: clear of the face (moved to this head's centre) is removed: a forearm across the face
+    #: keeps its parts beyond the face's outline
+    head_prior_template: bool = True
     prediction_radius_frac: float = 0.15
     elbow_length_ratio: float = 0.56
     wrist_min_depth_frac: float = 0.12

@@ -854,6 +854,7 @@ def remove_head(
     avoid: NDArray | None = None,
     prior: tuple[NDArray, float] | None = None,
     fit: list[str] | None = None,
+    template: tuple[NDArray, NDArray] | None = None,
 ) -> tuple[NDArray, tuple[NDArray, float] | None]:
     """Remove the head and neck from a skin mask (face and neck are skin too).
 
@@ -890,7 +891,11 @@ def remove_head(
     head_prior_ratio`` prior radii thick that is nearest the prior centre,
     its radius capped at the prior radius (the arm merged with the head
     thickens it); with no such point within ``head_prior_ratio`` prior radii
-    of the prior centre, the head found without the prior stands.
+    of the prior centre, the head found without the prior stands.  With a
+    ``template`` (the head-and-neck skin removed in a recent frame whose arm
+    stayed clear of the face), only its pixels, moved to this head's centre
+    and grown by the clean-up kernel, are removed: a forearm across the face
+    keeps what lies outside the face's outline.
 
     Limits: a forearm held in front of the face is part of the trunk there
     and is cut where it crosses the head band; a neck thinner than the limbs
@@ -912,6 +917,9 @@ def remove_head(
         consistent with it), ``"prior"`` (the thick point nearest the prior
         centre), ``"inconsistent"`` (far from the prior, nothing near it), or
         ``"none"``.
+    template : ((H, W) uint8 0/255, (2,) centre), optional
+        Head-and-neck pixels of a recent frame (pixels of ``skin``) and that
+        frame's head centre.
 
     Returns
     -------
@@ -1018,6 +1026,13 @@ def remove_head(
                 near, 0, h - near.shape[0], 0, w - near.shape[1], cv2.BORDER_REPLICATE
             )
         kill = cv2.bitwise_and(kill, near)
+    if template is not None:
+        # the face's outline seen before, where this head is now (a forearm over the face
+        # keeps its parts beyond it)
+        d = c + [x, y] - np.asarray(template[1], float)
+        shift = np.float32([[1, 0, d[0] - x], [0, 1, d[1] - y]])
+        moved = cv2.warpAffine(template[0], shift, (w, h), flags=cv2.INTER_NEAREST)
+        kill = cv2.bitwise_and(kill, cv2.dilate(moved, _ellipse(k_close | 1)))
     if protect is not None:
         kill = cv2.bitwise_and(kill, cv2.bitwise_not(protect[y : y + h, x : x + w]))
     out = skin.copy()
@@ -1404,6 +1419,9 @@ class Segmentation:
     head : ((2,) centre, radius) or None   the head found by :func:`remove_head`
     head_fit : str             how: "measured", "prior", "inconsistent", "none" (see
                                :func:`remove_head`); "" when no head was searched
+    head_template : ((H, W) uint8, (2,) centre) or None   the removed head-and-neck skin
+                               and the head centre when the arm stayed clear of the face
+                               (see :func:`segment_view`)
     """
 
     foreground: NDArray
@@ -1412,6 +1430,7 @@ class Segmentation:
     rule: str
     head: tuple[NDArray, float] | None = None
     head_fit: str = ""
+    head_template: tuple[NDArray, NDArray] | None = None
 
 
 def segment_view(
@@ -1425,12 +1444,17 @@ def segment_view(
     side_dir: NDArray | None = None,
     up_dir: NDArray | None = None,
     head_prior: tuple[NDArray, float] | None = None,
+    head_template: tuple[NDArray, NDArray] | None = None,
 ) -> Segmentation:
     """Background removal, skin filter, clean-up and arm isolation of one frame.
 
     Thesis 4.6.1-4.6.2: silhouette = foreground AND skin.  ``head_prior``
     (image pixels, centre and radius) is the head this view expects
-    (:func:`remove_head`'s ``prior``).
+    (:func:`remove_head`'s ``prior``), ``head_template`` (image-sized mask,
+    centre) its ``template``; the result's ``head_template`` is this frame's
+    removed head-and-neck skin when the arm stayed clear of the face (nothing
+    of it above the chin, one head radius below the head centre, within the
+    head band's width).
     """
     p = params or EngineParams()
     fg, shadow = background.foreground_and_shadow(image)
@@ -1468,20 +1492,77 @@ def segment_view(
     prior = None
     if head_prior is not None:
         prior = (np.asarray(head_prior[0], float) - [x0, y0], float(head_prior[1]))
+    template = None
+    if head_template is not None:
+        template = (head_template[0][box], np.asarray(head_template[1], float) - [x0, y0])
     fit: list[str] = []
     body, head = remove_head(
-        skin_c, fg_c, up_dir, p, image_size=size, protect=protect, avoid=prev, prior=prior, fit=fit
+        skin_c,
+        fg_c,
+        up_dir,
+        p,
+        image_size=size,
+        protect=protect,
+        avoid=prev,
+        prior=prior,
+        fit=fit,
+        template=template,
     )
     midline = None if head is None else head[0]
     arm[box], rule = isolate_arm(
         body, hints_px=hints, previous=prev, side_dir=side_dir, midline_px=midline, params=p
     )
+    clear = None
     if head is not None:
         rule += " (head removed)"
+        if p.head_prior:
+            clear = _clear_head(skin_c, body, arm[box], head, up_dir, p, (H, W), (y0, x0))
         head = (head[0] + np.array([x0, y0], float), head[1])
     return Segmentation(
-        foreground=fg, skin=skin, arm=arm, rule=rule, head=head, head_fit=fit[0] if fit else "none"
+        foreground=fg,
+        skin=skin,
+        arm=arm,
+        rule=rule,
+        head=head,
+        head_fit=fit[0] if fit else "none",
+        head_template=clear,
     )
+
+
+def _clear_head(
+    skin: NDArray,
+    body: NDArray,
+    arm: NDArray,
+    head: tuple[NDArray, float],
+    up_dir: NDArray | None,
+    p: EngineParams,
+    shape: tuple[int, int],
+    origin: tuple[int, int],
+) -> tuple[NDArray, NDArray] | None:
+    """The removed head-and-neck skin (image-sized mask, head centre) when the arm stays
+    clear of the face: none of it above the chin (one head radius below the centre) within
+    ``head_half_width_scale`` head radii of the head's vertical; None otherwise."""
+    up = np.array([0.0, -1.0]) if up_dir is None else np.asarray(up_dir, float)
+    across = np.array([-up[1], up[0]])
+    c, r = np.asarray(head[0], float), float(head[1])
+    h, w = skin.shape
+    face = cv2.bitwise_and(
+        _band(w, h, up, across, float(c @ up) - r, float(c @ up) + 4 * r),
+        _band(
+            w,
+            h,
+            across,
+            up,
+            float(c @ across) - p.head_half_width_scale * r,
+            float(c @ across) + p.head_half_width_scale * r,
+        ),
+    )
+    if cv2.countNonZero(cv2.bitwise_and(arm, face)):
+        return None
+    y0, x0 = origin
+    full = np.zeros(shape, np.uint8)
+    full[y0 : y0 + h, x0 : x0 + w] = cv2.subtract(skin, body)
+    return full, c + [x0, y0]
 
 
 def _opened_box(fg: NDArray) -> tuple[int, int, int, int]:
