@@ -964,10 +964,10 @@ class ViewTracker:
         )
         self.up_dir = up_direction(camera_model) if camera_model is not None else None
         self.last_segmentation = None
-        # the head prior: recent consistent heads' radii, the last head's centre, and the
-        # frames since the last consistent head (EngineParams.head_prior)
+        # the head prior: recent consistent heads' radii and centres (the median of each),
+        # the frames since the last consistent head (EngineParams.head_prior)
         self._head_radii: deque[float] = deque(maxlen=int(self.params.head_prior_history))
-        self._head_centre: NDArray | None = None
+        self._head_centres: deque[NDArray] = deque(maxlen=int(self.params.head_prior_history))
         self._head_misses = 0
         self._head_template: tuple[NDArray, NDArray] | None = None
 
@@ -987,8 +987,11 @@ class ViewTracker:
             hints = np.array(vals).reshape(-1, 2) if vals else None
         use_prior = self.params.head_prior and self.params.method != "thesis"
         prior = None
-        if use_prior and self._head_centre is not None and self._head_radii:
-            prior = (self._head_centre, float(np.median(self._head_radii)))
+        if use_prior and self._head_centres and self._head_radii:
+            prior = (
+                np.median(np.array(self._head_centres), axis=0),
+                float(np.median(self._head_radii)),
+            )
         seg = segment_view(
             image,
             self.background,
@@ -1009,21 +1012,21 @@ class ViewTracker:
 
     def _carry_head(self, seg: Segmentation) -> None:
         """Update the head prior: a measured head (consistent with the prior, or the first)
-        joins it; a head found near the prior moves its centre only; the prior is dropped
-        after ``head_prior_frames`` frames without a measured head."""
+        joins it; a head found near the prior joins its centres only (its radius is capped
+        by the prior); the prior is dropped after ``head_prior_frames`` frames without a
+        measured head."""
+        if seg.head is not None and seg.head_fit in ("measured", "prior"):
+            self._head_centres.append(np.asarray(seg.head[0], float))
         if seg.head is not None and seg.head_fit == "measured":
             if seg.head_template is not None and self.params.head_prior_template:
                 self._head_template = seg.head_template
             self._head_radii.append(float(seg.head[1]))
-            self._head_centre = np.asarray(seg.head[0], float)
             self._head_misses = 0
             return
-        if seg.head is not None and seg.head_fit == "prior":
-            self._head_centre = np.asarray(seg.head[0], float)
         self._head_misses += 1
         if self._head_misses > self.params.head_prior_frames:
             self._head_radii.clear()
-            self._head_centre = None
+            self._head_centres.clear()
             self._head_template = None
             self._head_misses = 0
 

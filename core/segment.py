@@ -895,7 +895,9 @@ def remove_head(
     ``template`` (the head-and-neck skin removed in a recent frame whose arm
     stayed clear of the face), only its pixels, moved to this head's centre
     and grown by the clean-up kernel, are removed: a forearm across the face
-    keeps what lies outside the face's outline.
+    keeps what lies outside the face's outline.  The template is moved to the
+    prior centre (a head centre fitted with the arm against the face is drawn
+    towards the arm), or to this head's centre when there is no prior.
 
     Limits: a forearm held in front of the face is part of the trunk there
     and is cut where it crosses the head band; a neck thinner than the limbs
@@ -1029,7 +1031,8 @@ def remove_head(
     if template is not None:
         # the face's outline seen before, where this head is now (a forearm over the face
         # keeps its parts beyond it)
-        d = c + [x, y] - np.asarray(template[1], float)
+        anchor = c + [x, y] if prior is None else np.asarray(prior[0], float)
+        d = anchor - np.asarray(template[1], float)
         shift = np.float32([[1, 0, d[0] - x], [0, 1, d[1] - y]])
         moved = cv2.warpAffine(template[0], shift, (w, h), flags=cv2.INTER_NEAREST)
         kill = cv2.bitwise_and(kill, cv2.dilate(moved, _ellipse(k_close | 1)))
