@@ -175,6 +175,10 @@ class EngineParams:
         ``head_prior_shift`` prior radii is replaced by the thick point nearest
         the prior centre; the prior is dropped after ``head_prior_frames``
         frames without a consistent head.
+    head_prior_template : bool
+        With the prior, remove only the head-and-neck skin of the last frame
+        whose arm stayed clear of the face (moved to the prior centre), so a
+        forearm across the face keeps what lies beyond the face's outline.
     prediction_radius_frac : float
         A predicted joint is used only if it lies within this fraction of the
         medial length from the medial line (default method).
