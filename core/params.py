@@ -267,8 +267,7 @@ class EngineParams:
     #: limb radii thick that holds its thickest point; the head is searched at its top
     head_trunk_ratio: float = 1.0
     #: ViewTracker / segment.remove_head: a per-view head prior carried between frames (the
-    #: last consistent head's centre, the median radius of the recent consistent heads): a
-    #: head fit far from it (a forearm across the face swells the fitted circle, a hand
+    #: median centre and radius of the recent consistent heads): a head fit far from it (a forearm across the face swells the fitted circle, a hand
     #: raised over the head is taken for it) is replaced by the foreground's thick point
     #: nearest the prior centre.  Not in the thesis (which keeps the whole silhouette)
     head_prior: bool = True
@@ -278,13 +277,14 @@ class EngineParams:
     head_prior_ratio: float = 1.15
     #: ... and its centre within this many prior radii of the prior centre (free head: 0.1)
     head_prior_shift: float = 0.25
-    #: the prior radius is the median of this many recent consistent heads
+    #: the prior is the median of this many recent consistent heads (centres: also the heads
+    #: found near the prior)
     head_prior_history: int = 15
     #: the prior is dropped after this many frames without a consistent head (the person
     #: left or turned; a wrong prior is not kept for good)
     head_prior_frames: int = 60
     #: with the prior, only the head-and-neck skin removed in the last frame whose arm stayed
-    #: clear of the face (moved to this head's centre) is removed: a forearm across the face
+    #: clear of the face (moved to the prior centre) is removed: a forearm across the face
     #: keeps its parts beyond the face's outline
     head_prior_template: bool = True
     prediction_radius_frac: float = 0.15

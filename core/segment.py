@@ -1518,7 +1518,7 @@ def segment_view(
     clear = None
     if head is not None:
         rule += " (head removed)"
-        if p.head_prior:
+        if p.head_prior and p.head_prior_template:
             clear = _clear_head(skin_c, body, arm[box], head, up_dir, p, (H, W), (y0, x0))
         head = (head[0] + np.array([x0, y0], float), head[1])
     return Segmentation(
