@@ -267,9 +267,10 @@ class EngineParams:
     #: limb radii thick that holds its thickest point; the head is searched at its top
     head_trunk_ratio: float = 1.0
     #: ViewTracker / segment.remove_head: a per-view head prior carried between frames (the
-    #: median centre and radius of the recent consistent heads): a head fit far from it (a forearm across the face swells the fitted circle, a hand
-    #: raised over the head is taken for it) is replaced by the foreground's thick point
-    #: nearest the prior centre.  Not in the thesis (which keeps the whole silhouette)
+    #: median centre and radius of the recent consistent heads): a head fit far from it (a
+    #: forearm across the face swells the fitted circle, a hand raised over the head is taken
+    #: for it) is replaced by the foreground's thick point nearest the prior centre.  Not in
+    #: the thesis (which keeps the whole silhouette)
     head_prior: bool = True
     #: a fitted head is consistent with the prior when its radius is within this ratio of
     #: the prior's (either way) ...  (default phantom, dd21af8: a free head's radius varies
