@@ -970,6 +970,10 @@ class ViewTracker:
         self._head_centres: deque[NDArray] = deque(maxlen=int(self.params.head_prior_history))
         self._head_misses = 0
         self._head_template: tuple[NDArray, NDArray] | None = None
+        # no prior yet: the last heads, a prior once head_prior_quorum of them agree
+        self._head_seed: deque[tuple[NDArray, float]] = deque(
+            maxlen=int(self.params.head_prior_quorum)
+        )
 
     def learn_background(self, frames: Iterable[NDArray]) -> None:
         """Learn the background model from the session's background frames (thesis 4.6.1)."""
@@ -1011,10 +1015,22 @@ class ViewTracker:
         return self.observe(frame, seg.arm, predicted, isolation=seg.rule, head_px=head)
 
     def _carry_head(self, seg: Segmentation) -> None:
-        """Update the head prior: a measured head (consistent with the prior, or the first)
-        joins it; a head found near the prior joins its centres only (its radius is capped
-        by the prior); the prior is dropped after ``head_prior_frames`` frames without a
-        measured head."""
+        """Update the head prior: it is made of the first ``head_prior_quorum`` successive
+        heads that agree (radii within ``head_prior_ratio`` of their median, centres within
+        ``head_prior_shift`` of it: one bad early head, the foreground still settling, does
+        not become the prior); then a measured head (consistent with the prior) joins it, a
+        head found near the prior joins its centres only (its radius is capped by the
+        prior); the prior is dropped after ``head_prior_frames`` frames without a measured
+        head."""
+        if not self._head_radii:
+            if seg.head is not None and seg.head_fit == "measured":
+                self._head_seed.append((np.asarray(seg.head[0], float), float(seg.head[1])))
+                if len(self._head_seed) == self._head_seed.maxlen and self._seed_agrees():
+                    self._head_centres.extend(c for c, _ in self._head_seed)
+                    self._head_radii.extend(r for _, r in self._head_seed)
+                    self._head_seed.clear()
+                    self._head_misses = 0
+            return
         if seg.head is not None and seg.head_fit in ("measured", "prior"):
             self._head_centres.append(np.asarray(seg.head[0], float))
         if seg.head is not None and seg.head_fit == "measured":
@@ -1029,6 +1045,17 @@ class ViewTracker:
             self._head_centres.clear()
             self._head_template = None
             self._head_misses = 0
+
+    def _seed_agrees(self) -> bool:
+        p = self.params
+        centres = np.array([c for c, _ in self._head_seed])
+        radii = np.array([r for _, r in self._head_seed])
+        rm, cm = float(np.median(radii)), np.median(centres, axis=0)
+        return bool(
+            rm > 0
+            and np.all(np.abs(np.log(radii / rm)) <= np.log(p.head_prior_ratio))
+            and np.all(np.hypot(*(centres - cm).T) <= p.head_prior_shift * rm)
+        )
 
     def observe(
         self,

@@ -168,13 +168,16 @@ class EngineParams:
         The trunk (torso, neck, head; not a raised hand) is the part of the
         person at least ``head_trunk_ratio`` limb radii thick; the head is
         searched at its top and removed only within it.
-    head_prior, head_prior_ratio, head_prior_shift, head_prior_history, head_prior_frames
+    head_prior, head_prior_ratio, head_prior_shift, head_prior_history : bool, float, float, int
         Per-view head prior (:class:`limbscope.core.joints2d.ViewTracker`):
-        a head fit whose radius differs from the recent heads' median by more
-        than ``head_prior_ratio`` or whose centre moved more than
-        ``head_prior_shift`` prior radii is replaced by the thick point nearest
-        the prior centre; the prior is dropped after ``head_prior_frames``
-        frames without a consistent head.
+        a head fit whose radius differs from the median of the last
+        ``head_prior_history`` heads by more than ``head_prior_ratio`` or
+        whose centre moved more than ``head_prior_shift`` prior radii is
+        replaced by the thick point nearest the prior centre.
+    head_prior_quorum, head_prior_frames : int
+        The prior starts from the first ``head_prior_quorum`` successive heads
+        that agree, and is dropped after ``head_prior_frames`` frames without
+        a consistent head.
     head_prior_template : bool
         With the prior, remove only the head-and-neck skin of the last frame
         whose arm stayed clear of the face (moved to the prior centre), so a
@@ -281,6 +284,10 @@ class EngineParams:
     #: the prior is the median of this many recent consistent heads (centres: also the heads
     #: found near the prior)
     head_prior_history: int = 15
+    #: the prior is made of the first this many successive heads that agree (within
+    #: head_prior_ratio and head_prior_shift of their median): light-lab4's first frame,
+    #: the foreground still settling, fits a head 0.7 times the later ones
+    head_prior_quorum: int = 5
     #: the prior is dropped after this many frames without a consistent head (the person
     #: left or turned; a wrong prior is not kept for good)
     head_prior_frames: int = 60
@@ -374,7 +381,7 @@ class EngineParams:
             raise ValueError(
                 f"EngineParams.head_prior_ratio: must be > 1, got {self.head_prior_ratio!r}"
             )
-        for name in ("head_prior_history", "head_prior_frames"):
+        for name in ("head_prior_history", "head_prior_quorum", "head_prior_frames"):
             v = getattr(self, name)
             if int(v) != v or v < 1:
                 raise ValueError(f"EngineParams.{name}: must be an integer >= 1, got {v!r}")

@@ -115,8 +115,17 @@ def _seg(head, fit, template=None):
     return Segmentation(z, z, z, "", head=head, head_fit=fit, head_template=template)
 
 
+def test_tracker_starts_the_prior_from_agreeing_heads():
+    t = ViewTracker("c", EngineParams(head_prior_quorum=3))
+    heads = [(30.0, 60.0), (42.0, 100.0), (40.0, 102.0), (41.0, 101.0)]  # a bad first head
+    for i, (r, x) in enumerate(heads):
+        t._carry_head(_seg((np.array([x, 50.0]), r), "measured"))
+        assert bool(t._head_radii) == (i == 3)  # the first three do not agree
+    assert list(t._head_radii) == [42.0, 40.0, 41.0]
+
+
 def test_tracker_carries_measured_heads_and_drops_a_stale_prior():
-    p = EngineParams(head_prior_history=3, head_prior_frames=4)
+    p = EngineParams(head_prior_history=3, head_prior_frames=4, head_prior_quorum=1)
     t = ViewTracker("c", p)
     for r, x in ((40.0, 90.0), (42.0, 100.0), (60.0, 140.0), (41.0, 102.0)):
         t._carry_head(_seg((np.array([x, 50.0]), r), "measured"))
@@ -133,13 +142,15 @@ def test_tracker_carries_measured_heads_and_drops_a_stale_prior():
 
 
 def test_tracker_takes_a_template_only_from_a_measured_head():
-    t = ViewTracker("c", EngineParams())
+    t = ViewTracker("c", EngineParams(head_prior_quorum=1))
+    t._carry_head(_seg((np.array([1.0, 1.0]), 2.0), "measured"))
     tpl = (np.full((4, 4), 255, np.uint8), np.array([1.0, 1.0]))
     t._carry_head(_seg((np.array([1.0, 1.0]), 2.0), "prior", tpl))
     assert t._head_template is None
     t._carry_head(_seg((np.array([1.0, 1.0]), 2.0), "measured", tpl))
     assert t._head_template is tpl
-    off = ViewTracker("c", EngineParams(head_prior_template=False))
+    off = ViewTracker("c", EngineParams(head_prior_template=False, head_prior_quorum=1))
+    off._carry_head(_seg((np.array([1.0, 1.0]), 2.0), "measured"))
     off._carry_head(_seg((np.array([1.0, 1.0]), 2.0), "measured", tpl))
     assert off._head_template is None
 
@@ -150,6 +161,7 @@ def test_tracker_takes_a_template_only_from_a_measured_head():
         ("head_prior_ratio", 1.0),
         ("head_prior_shift", 0.0),
         ("head_prior_history", 0),
+        ("head_prior_quorum", 0),
         ("head_prior_frames", 2.5),
         ("head_prior", 1),
     ],
