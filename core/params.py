@@ -273,8 +273,14 @@ class EngineParams:
     #: median centre and radius of the recent consistent heads): a head fit far from it (a
     #: forearm across the face swells the fitted circle, a hand raised over the head is taken
     #: for it) is replaced by the foreground's thick point nearest the prior centre.  Not in
-    #: the thesis (which keeps the whole silhouette)
-    head_prior: bool = True
+    #: the thesis (which keeps the whole silhouette).  Opt-in: on the motion phantoms
+    #: (2D stage of dd21af8 + this) coverage S/E/W default 89/88/80 -> 92/91/82 % with the
+    #: common frames' maxima yaw 9.2 -> 9.0, roll 14.7 -> 11.7, elbow 5.7 -> 5.1 (pitch
+    #: 7.3 -> 8.2); dark-ring3 62/57/58 -> 72/68/48 %, yaw MAE 10.2 -> 8.0, roll 30.4 -> 10.5,
+    #: humerus +1.17 -> +0.51 in; but light-lab4 52/58/48 -> 61/29/52 % (35 frames estimated,
+    #: 86 before; humerus +0.54 -> +2.76 in), not yet understood; and the 2D stage costs
+    #: about 18 % more CPU
+    head_prior: bool = False
     #: a fitted head is consistent with the prior when its radius is within this ratio of
     #: the prior's (either way) ...  (default phantom, dd21af8: a free head's radius varies
     #: by 5 % between frames; a forearm across the face swells it by 15-45 %)
