@@ -108,6 +108,19 @@ ROLL_NEEDS_PALM = True
 #: the shoulder end are placed consistently enough: re-cutting them too made
 #: shoulder yaw and roll worse there (max 4.2 -> 5.3 and 8.4 -> 8.6 degrees).
 RECUT_JOINTS = ("wrist",)
+#: Joints whose diameter gate (:meth:`FrameFusion._gate`) rejects only the
+#: fitted section, not the joint: a gated section is refitted at the joint's
+#: running size (:meth:`FrameFusion._known_shape_fallback`, which leaves a gap
+#: when that size does not fit the frame's tangent lines).  The wrist section
+#: is about 10 x 6 px at 640 x 480, so eight tangent lines pin its size to
+#: about a third: on the motion sessions the wrists the gate dropped had
+#: centres as good as the accepted ones (default phantom: median 8.9 mm from
+#: the truth, 18 frames, against 8.5 mm for the 200 accepted).  Effect, same 2D:
+#: wrist coverage 80 -> 87 % (default), 58 -> 63 (dark-ring3), 48 -> 54
+#: (light-lab4), elbow angle in 18/6/5 more frames at an equal or lower MAE.
+#: Gating the shoulder and elbow sections this way too cost light-lab4 14 of
+#: its 54 elbow-angle frames.
+GATE_SECTION_ONLY = ("wrist",)
 #: Estimates the running-median diameter gate remembers.
 GATE_MEMORY = 31
 #: Smallest bend (angle between the limb axes, degrees) at which the axes'
@@ -446,15 +459,33 @@ class FrameFusion:
                 self._remeasure(observations, points, j, X, set(self.rig.names))
         if _points_changed(before, points):
             rec = self._run(points)
+        return self._sections(rec, observations, points, known)
+
+    def _sections(
+        self,
+        rec: JointReconstruction,
+        observations: Mapping[str, ViewObservation],
+        points: dict[str, dict[str, NDArray | None]],
+        known: Mapping[str, NDArray | None],
+    ) -> dict[str, JointEllipse | None]:
+        """The frame's sections from the final reconstruction: fill-ins, limb axes, checks, gate.
+
+        The :data:`GATE_SECTION_ONLY` joints are gated before the known-shape
+        fallback, which then refits a gated section at the joint's running
+        size; the other joints are gated last, a gated one being a gap.
+        """
         ellipses = {j: _plausible(e) for j, e in rec.ellipses.items()}
         ellipses = self._fill_missing_normals(rec, points, ellipses, known)
+        ellipses.update(self._gate({j: ellipses[j] for j in GATE_SECTION_ONLY}))
         self._learn_shapes(rec, ellipses)
         ellipses = self._known_shape_fallback(rec, points, ellipses, known)
         ellipses = self._refine_with_axes(observations, ellipses)
         centres = {j: (None if e is None else e.centre) for j, e in ellipses.items()}
         for j in self._implausible(centres) | self._off_silhouette(observations, centres):
             ellipses[j] = None  # a gap rather than a wrong value
-        return self._gate(ellipses)
+        rest = {j: e for j, e in ellipses.items() if j not in GATE_SECTION_ONLY}
+        ellipses.update(self._gate(rest))
+        return ellipses
 
     def _off_silhouette(
         self, observations: Mapping[str, ViewObservation], centres: Mapping[str, NDArray | None]

@@ -264,3 +264,56 @@ def test_wrist_roll_is_a_gap_without_the_palm(rig, monkeypatch, smooth):
         else:  # the palm's axis, 45 degrees from the hinge about the forearm
             assert abs(r.angles["wrist_roll_deg"]) == pytest.approx(45.0, abs=1e-6)
     assert len(fusion._roll_unmeasured) <= fusion.window  # bounded: only the buffer's frames
+
+
+def test_gated_wrist_keeps_its_centre_at_the_known_size(rig, monkeypatch):
+    """The diameter gate drops a wrist *section* whose size jumped, not the wrist:
+    its centre is refitted at the running size; a gated elbow is a gap."""
+    import limbscope.core.fusion as fusion_module
+    from limbscope.core.reconstruct import JointReconstruction
+
+    fusion = FrameFusion(rig, "right")
+    S, E, W = np.array([0.2, 0.0, 1.4]), np.array([0.2, 0.0, 1.12]), np.array([0.2, 0.25, 1.12])
+    hinge = np.array([1.0, 0.0, 0.0])
+    for _ in range(5):  # a history of 50 x 40 mm elbows and 30 x 20 mm wrists
+        fusion.diameters["elbow"].append(2 * math.sqrt(0.025 * 0.020))
+        fusion.diameters["wrist"].append(2 * math.sqrt(0.015 * 0.010))
+        fusion.shapes["wrist"].append((0.015, 0.010))
+    scale = 1.5  # both sections 50 % too big this frame: beyond gate_rel = 0.3
+    ellipses = {
+        "shoulder": None,
+        "elbow": JointEllipse(E, np.array([0, 0.7071, 0.7071]), hinge, scale * 0.025,
+                              scale * 0.020),
+        "wrist": JointEllipse(W, np.array([0, 1.0, 0]), np.array([0, 0, 1.0]), scale * 0.015,
+                              scale * 0.010),
+    }
+    views = tuple(rig.names)
+    rec = JointReconstruction(ellipses, dict.fromkeys(ellipses, ""),
+                              {"shoulder": np.full(3, np.nan), "elbow": E, "wrist": W},
+                              {"shoulder": (), "elbow": views, "wrist": views},
+                              shape_condition={"elbow": 1.0, "wrist": 1.0})
+    seen = {}
+
+    def known_shape(cams, pts, centre, normal, a, b, max_residual_px):
+        seen["size"] = (a, b)
+        return JointEllipse(np.asarray(centre), normal, np.array([0, 0, 1.0]), a, b), ""
+
+    monkeypatch.setattr(fusion_module, "original_ellipse_known_shape", known_shape)
+    points = {j: dict.fromkeys(views) for j in ("shoulder", "elbow", "wrist")}
+    known = {"shoulder": S, "elbow": E, "wrist": W}
+    out = fusion._sections(rec, {}, points, known)
+    assert out["elbow"] is None  # gated: a gap
+    assert out["wrist"] is not None and seen["size"] == pytest.approx((0.015, 0.010))
+    assert out["wrist"].centre == pytest.approx(W, abs=1e-12)
+    assert (out["wrist"].a, out["wrist"].b) == pytest.approx((0.015, 0.010))
+    assert len(fusion.shapes["wrist"]) == 5  # the gated fit's size was not learned
+    # a wrist of the usual size passes the gate as fitted
+    fusion2 = FrameFusion(rig, "right")
+    for _ in range(5):
+        fusion2.diameters["wrist"].append(2 * math.sqrt(0.015 * 0.010))
+    ok = dict(ellipses, elbow=None, wrist=JointEllipse(W, np.array([0, 1.0, 0]),
+                                                        np.array([0, 0, 1.0]), 0.016, 0.011))
+    rec2 = JointReconstruction(ok, rec.reasons, rec.centres, rec.views,
+                               shape_condition=rec.shape_condition)
+    out2 = fusion2._sections(rec2, {}, points, known)
+    assert (out2["wrist"].a, out2["wrist"].b) == pytest.approx((0.016, 0.011))
