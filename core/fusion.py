@@ -119,7 +119,9 @@ RECUT_JOINTS = ("wrist",)
 #: wrist coverage 80 -> 87 % (default), 58 -> 63 (dark-ring3), 48 -> 54
 #: (light-lab4), elbow angle in 18/6/5 more frames at an equal or lower MAE.
 #: Gating the shoulder and elbow sections this way too cost light-lab4 14 of
-#: its 54 elbow-angle frames.
+#: its 54 elbow-angle frames.  Such a frame's wrist roll is a gap: the palm
+#: rolls of the 18 default frames were off by a mean 16.1 degrees (8.97 in the
+#: others), the wrist being hard to see there.
 GATE_SECTION_ONLY = ("wrist",)
 #: Estimates the running-median diameter gate remembers.
 GATE_MEMORY = 31
@@ -283,6 +285,7 @@ class FrameFusion:
             "fore": deque(maxlen=LENGTH_MEMORY),
         }
         self._bent_now = False
+        self._section_gated: set[str] = set()  # this frame's GATE_SECTION_ONLY joints gated
         self._label_disagreement = 0
         self._end_tracks: tuple[deque, deque] = (deque(maxlen=END_TRACK_FRAMES),
                                                  deque(maxlen=END_TRACK_FRAMES))
@@ -371,6 +374,11 @@ class FrameFusion:
         """
         elbow, wrist = ellipses.get("elbow"), ellipses.get("wrist")
         if elbow is None or wrist is None:
+            return ellipses
+        if "wrist" in self._section_gated:
+            # the wrist section failed the gate (refitted at its running size): the
+            # frames where it does carry palm rolls about twice the usual error
+            self._roll_unmeasured.add(frame)
             return ellipses
         found = palm_axis(self.rig, observations, elbow.centre, wrist)
         if found is None:
@@ -476,7 +484,9 @@ class FrameFusion:
         """
         ellipses = {j: _plausible(e) for j, e in rec.ellipses.items()}
         ellipses = self._fill_missing_normals(rec, points, ellipses, known)
-        ellipses.update(self._gate({j: ellipses[j] for j in GATE_SECTION_ONLY}))
+        gated = self._gate({j: ellipses[j] for j in GATE_SECTION_ONLY})
+        self._section_gated = {j for j, e in gated.items() if e is None and ellipses[j] is not None}
+        ellipses.update(gated)
         self._learn_shapes(rec, ellipses)
         ellipses = self._known_shape_fallback(rec, points, ellipses, known)
         ellipses = self._refine_with_axes(observations, ellipses)

@@ -268,7 +268,7 @@ def test_wrist_roll_is_a_gap_without_the_palm(rig, monkeypatch, smooth):
 
 def test_gated_wrist_keeps_its_centre_at_the_known_size(rig, monkeypatch):
     """The diameter gate drops a wrist *section* whose size jumped, not the wrist:
-    its centre is refitted at the running size; a gated elbow is a gap."""
+    its centre is refitted at the running size (wrist roll a gap); a gated elbow is a gap."""
     import limbscope.core.fusion as fusion_module
     from limbscope.core.reconstruct import JointReconstruction
 
@@ -307,6 +307,8 @@ def test_gated_wrist_keeps_its_centre_at_the_known_size(rig, monkeypatch):
     assert out["wrist"].centre == pytest.approx(W, abs=1e-12)
     assert (out["wrist"].a, out["wrist"].b) == pytest.approx((0.015, 0.010))
     assert len(fusion.shapes["wrist"]) == 5  # the gated fit's size was not learned
+    fusion._palm_roll(7, {}, out)  # its wrist roll is a gap, not the palm's reading
+    assert fusion._roll_unmeasured == {7}
     # a wrist of the usual size passes the gate as fitted
     fusion2 = FrameFusion(rig, "right")
     for _ in range(5):
@@ -317,3 +319,4 @@ def test_gated_wrist_keeps_its_centre_at_the_known_size(rig, monkeypatch):
                                shape_condition=rec.shape_condition)
     out2 = fusion2._sections(rec2, {}, points, known)
     assert (out2["wrist"].a, out2["wrist"].b) == pytest.approx((0.016, 0.011))
+    assert fusion2._section_gated == set()
