@@ -307,7 +307,7 @@ def test_gated_wrist_keeps_its_centre_at_the_known_size(rig, monkeypatch):
     assert out["wrist"].centre == pytest.approx(W, abs=1e-12)
     assert (out["wrist"].a, out["wrist"].b) == pytest.approx((0.015, 0.010))
     assert len(fusion.shapes["wrist"]) == 5  # the gated fit's size was not learned
-    fusion._palm_roll(7, {}, out)  # its wrist roll is a gap, not the palm's reading
+    fusion._palm_roll(7, {}, dict(out, elbow=ellipses["elbow"]))  # wrist roll: a gap
     assert fusion._roll_unmeasured == {7}
     # a wrist of the usual size passes the gate as fitted
     fusion2 = FrameFusion(rig, "right")
