@@ -18,6 +18,7 @@ array([[320., 240.]])
 from __future__ import annotations
 
 import re
+from collections import OrderedDict
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -44,6 +45,7 @@ _ROTATION_TOL = 1e-6
 # Undistortion iterates to convergence instead of OpenCV's fixed 5 steps
 # (see the cv2.undistortPoints note), so round trips stay far below 1e-3 px.
 _UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+_UNDISTORT_MEMO_SIZE = 64  # per camera: a few frames' contour points and midpoints
 
 
 def _matrix(value: ArrayLike, shape: tuple[int, ...], what: str, name: str) -> NDArray:
@@ -183,17 +185,30 @@ class Camera:
         R, t = self._require_extrinsics()
         return _points(X, 3) @ R.T + t
 
+    @cached_property
+    def _lens(self) -> tuple[float, ...]:
+        """``(k1, k2, p1, p2, k3, fx, cx, fy, cy)`` as Python floats (the projection's constants).
+
+        Scalar arithmetic on Python floats is the same IEEE double arithmetic as
+        on numpy scalars, several times cheaper per operation.
+        """
+        k1, k2, p1, p2, k3 = (float(v) for v in self.dist)
+        K = self.K
+        return k1, k2, p1, p2, k3, float(K[0, 0]), float(K[0, 2]), float(K[1, 1]), float(K[1, 2])
+
     def distort_normalized(self, xn: ArrayLike) -> NDArray:
         """Apply OpenCV distortion and K: normalized coordinates ``(N, 2)`` -> pixels ``(N, 2)``."""
         xn = _points(xn, 2)
-        k1, k2, p1, p2, k3 = self.dist
+        k1, k2, p1, p2, k3, fx, cx, fy, cy = self._lens
         x, y = xn[:, 0], xn[:, 1]
         r2 = x * x + y * y
         radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
         xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
         yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-        K = self.K
-        return np.column_stack([K[0, 0] * xd + K[0, 2], K[1, 1] * yd + K[1, 2]])
+        out = np.empty((len(xn), 2))
+        out[:, 0] = fx * xd + cx
+        out[:, 1] = fy * yd + cy
+        return out
 
     def project(self, X: ArrayLike) -> NDArray:
         """Project world points to distorted pixels, as ``cv2.projectPoints``.
@@ -223,18 +238,36 @@ class Camera:
         Iterates ``cv2.undistortPoints`` to convergence; NaN rows stay NaN.
         """
         x = _points(x, 2)
+        if not self.has_distortion:
+            out = np.full_like(x, np.nan)
+            ok = np.all(np.isfinite(x), axis=1)
+            Ki = self.K_inv
+            out[ok] = x[ok] @ Ki[:2, :2].T + Ki[:2, 2]
+            return out
+        # the iterated undistortion costs far more than a lookup, and the 3D stage
+        # undistorts the same few contour points several times a frame
+        x = np.ascontiguousarray(x)
+        key = (len(x), x.tobytes())
+        memo = self._undistorted
+        hit = memo.get(key)
+        if hit is not None:
+            memo.move_to_end(key)
+            return hit.copy()
         out = np.full_like(x, np.nan)
         ok = np.all(np.isfinite(x), axis=1)
-        if not np.any(ok):
-            return out
-        if self.has_distortion:
+        if np.any(ok):
             src = np.ascontiguousarray(x[ok]).reshape(-1, 1, 2)
             und = cv2.undistortPoints(src, self.K, self.dist, criteria=_UNDISTORT_CRITERIA)
             out[ok] = und.reshape(-1, 2)
-        else:
-            Ki = self.K_inv
-            out[ok] = x[ok] @ Ki[:2, :2].T + Ki[:2, 2]
+        memo[key] = out.copy()
+        if len(memo) > _UNDISTORT_MEMO_SIZE:
+            memo.popitem(last=False)
         return out
+
+    @cached_property
+    def _undistorted(self) -> OrderedDict:
+        """Recent :meth:`normalized` results by their exact input pixels (small LRU)."""
+        return OrderedDict()
 
     def undistort_pixels(self, x: ArrayLike) -> NDArray:
         """Distorted pixels ``(N, 2)`` -> undistorted pixels ``(N, 2)`` (same K, no distortion)."""
@@ -492,9 +525,25 @@ def _reprojection_errors(cams: Sequence[Camera], X: NDArray, x: NDArray) -> NDAr
     )
 
 
+#: ``[R | t]`` stacks of recent camera tuples (the fusion triangulates with the same
+#: few view subsets many times a frame); the cameras are kept so their ids stay theirs.
+_RT_MEMO: dict[tuple[int, ...], tuple[tuple[Camera, ...], NDArray]] = {}
+_RT_MEMO_SIZE = 64
+
+
 def _rt_stack(cams: Sequence[Camera]) -> NDArray:
+    """(V, 3, 4) ``[R | t]`` of ``cams`` (read-only, remembered per camera tuple)."""
+    key = tuple(id(c) for c in cams)
+    hit = _RT_MEMO.get(key)
+    if hit is not None:
+        return hit[1]
     pairs = (c._require_extrinsics() for c in cams)
-    return np.stack([np.hstack([R, t[:, None]]) for R, t in pairs])
+    Rt = np.stack([np.hstack([R, t[:, None]]) for R, t in pairs])
+    Rt.setflags(write=False)
+    if len(_RT_MEMO) >= _RT_MEMO_SIZE:
+        _RT_MEMO.pop(next(iter(_RT_MEMO)))
+    _RT_MEMO[key] = (tuple(cams), Rt)
+    return Rt
 
 
 def triangulate(cams: Sequence[Camera], x: ArrayLike) -> tuple[NDArray, NDArray]:
