@@ -586,21 +586,43 @@ def _midpoint_bias(cams: Sequence[Camera], e: JointEllipse) -> float:
     :func:`~limbscope.core.camera.triangulate_normalized`.
     """
     u, v = e.major, _cross(e.normal, e.major)
-    apex = np.array([cam.centre for cam in cams]) - e.centre  # (V, 3)
+    centres, Rs, ts = _pose_stacks(cams)
+    apex = centres - e.centre  # (V, 3)
     o = np.column_stack([apex @ u / e.a, apex @ v / e.b])
     r = np.hypot(o[:, 0], o[:, 1])
     if np.any(r <= 1.0):
         return float("nan")  # a camera inside the cylinder
     t = np.arctan2(o[:, 1], o[:, 0])[:, None] + np.array([1.0, -1.0]) * np.arccos(1.0 / r)[:, None]
     q = e.centre + (e.a * np.cos(t))[..., None] * u + (e.b * np.sin(t))[..., None] * v  # (V, 2, 3)
-    Xc = np.einsum("vij,vkj->vki", np.stack([cam.R for cam in cams]), q) + np.stack(
-        [cam.t for cam in cams])[:, None, :]  # (V, 2, 3) in each camera's frame
+    Xc = np.einsum("vij,vkj->vki", Rs, q) + ts[:, None, :]  # (V, 2, 3) in each camera's frame
     use = np.all(Xc[..., 2] > 0.0, axis=1)  # both points in front of the camera
     if use.sum() < 2:
         return float("nan")
     xn = np.mean(Xc[use, :, :2] / Xc[use, :, 2:3], axis=1)  # (V, 2) midpoints, eq. 4.7
     X = triangulate_normalized([c for c, u in zip(cams, use, strict=True) if u], xn[:, None, :])
     return float((X[0] - e.centre) @ e.normal)
+
+
+#: Camera centres, rotations and translations stacked per camera tuple (read-only):
+#: :func:`_midpoint_bias` runs a dozen times a frame with the same few view subsets.
+_POSE_MEMO: dict[tuple[int, ...], tuple[tuple[Camera, ...], tuple[NDArray, NDArray, NDArray]]] = {}
+_POSE_MEMO_SIZE = 64
+
+
+def _pose_stacks(cams: Sequence[Camera]) -> tuple[NDArray, NDArray, NDArray]:
+    """``(V, 3)`` centres, ``(V, 3, 3)`` rotations and ``(V, 3)`` translations of ``cams``."""
+    key = tuple(id(c) for c in cams)
+    hit = _POSE_MEMO.get(key)
+    if hit is not None:
+        return hit[1]
+    out = (np.array([cam.centre for cam in cams]), np.stack([cam.R for cam in cams]),
+           np.stack([cam.t for cam in cams]))
+    for a in out:
+        a.setflags(write=False)
+    if len(_POSE_MEMO) >= _POSE_MEMO_SIZE:
+        _POSE_MEMO.pop(next(iter(_POSE_MEMO)))
+    _POSE_MEMO[key] = (tuple(cams), out)  # the cameras stay alive: their ids stay theirs
+    return out
 
 
 # --------------------------------------------------------------------- gate
