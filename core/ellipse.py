@@ -448,8 +448,7 @@ def _initial_guesses(points: NDArray, lines: NDArray, init: Ellipse2D | None,
     """Starting ellipses in normalised coordinates (data spread ~ 1).
 
     The caller's start and the linear dual-conic fit (five or more lines) come
-    first (for tangent lines alone the dual fit is enough, or the caller's
-    start when the dual fit fails, unless ``grid``);
+    first (for tangent lines alone the dual fit is enough, unless ``grid``);
     then a grid of candidates around the data (centres, sizes,
     elongations, twelve orientations) is screened by cost in one vectorised
     evaluation, keeping the best candidate of each orientation: competing
@@ -464,11 +463,6 @@ def _initial_guesses(points: NDArray, lines: NDArray, init: Ellipse2D | None,
                 # tangents only: the linear fit is exact for exact lines and starts in the
                 # basin of the least-squares optimum otherwise; no grid unless it fails
                 return [dual]
-    if len(points) == 0 and not grid and init is not None:
-        # tangents only, no linear fit (noisy lines fit a hyperbola): the caller's start
-        # alone first (where both converged it reached the grid's optimum in 169 of 173
-        # such fits of a phantom session, at a sixth of the cost); the grid when it fails
-        return [init]
     if len(points) >= 2:  # the two contour points lie roughly across the ellipse
         p, q = points[0], points[1]
         mid, half = (p + q) / 2, max(np.linalg.norm(q - p) / 2, 1e-3)
@@ -864,8 +858,8 @@ def fit_ellipse_constraints(
     ``(X_c, Y_c, log a, log b, phi)`` from several starting ellipses (a conic
     through 2 points and tangent to 3 lines is one of up to four), keeping the
     lowest cost.  For tangent lines alone the closed-form dual-conic fit
-    (:func:`fit_ellipse_dual`) is the one start (``init`` where that fit is
-    not an ellipse), and a grid of starts is searched only when it fails.  The ``"linear"`` and ``"soft_l1"`` losses
+    (:func:`fit_ellipse_dual`) is the one start, and a grid of starts is
+    searched only when it fails.  The ``"linear"`` and ``"soft_l1"`` losses
     are minimised by this module's Levenberg-Marquardt (the same cost as
     ``scipy.optimize.least_squares``, several times faster on these 5-parameter
     problems), any other loss by ``least_squares``.
@@ -976,8 +970,7 @@ def fit_ellipse_constraints(
     starts = _initial_guesses(u, lu, guess0)
     best = _multistart(solve, starts, batch)
     if best is None and len(pts) == 0 and len(starts) == 1:
-        # the dual-conic (or caller's) start alone failed: search the grid (once; a failed
-        # grid is final)
+        # the dual-conic start alone failed: search the grid (once; a failed grid is final)
         best = _multistart(solve, _initial_guesses(u, lu, guess0, grid=True), batch)
     if best is None:
         return EllipseFit(None, "no proper ellipse fits: the least-squares optimum "
