@@ -10,7 +10,7 @@ the 250-frame videos ten times, so that memory flatness in session
 length is measured rather than assumed.  Targets: >= 30 frame sets/s on this
 2-core machine, <= 1 GB peak, the same memory for 2500 frames.
 
-    .venv/bin/python benchmarks/speed.py --cache /tmp/limbscope-speed [--long]
+    .venv/bin/python benchmarks/speed.py --cache /tmp/limbscope-speed [--long] [--reps N]
 
 Each measurement runs ``process`` in a fresh subprocess so peak memory
 belongs to that run alone.
@@ -115,6 +115,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--method", default="default", choices=("default", "thesis"))
     ap.add_argument("--long", action="store_true", help="also a 10x longer session (memory)")
+    ap.add_argument("--reps", type=int, default=1,
+                    help="runs per session; with more than one, also the least CPU time per "
+                         "set of each stage (on a shared machine the least is the least disturbed)")
     args = ap.parse_args(argv)
     args.cache.mkdir(parents=True, exist_ok=True)
     sessions = [_motion(args.cache, args.frames)]
@@ -125,15 +128,29 @@ def main(argv: list[str] | None = None) -> int:
         f"{'parent MB':>10s} {'worker MB':>10s} {'parent ms/set':>14s} {'workers ms/set':>15s}"
     )
     for s in sessions:
-        load = os.getloadavg()[0]
-        m = measure(s, args.workers, args.method)
-        n = m["frame_sets"]
-        print(
-            f"{s.name:24s} {n:10d} {m['wall_s']:8.1f} "
-            f"{n / m['wall_s']:8.1f} {m['parent_mb']:10.0f} {m['worker_mb']:10.0f} "
-            f"{1000 * m['parent_cpu_s'] / n:14.1f} {1000 * m['worker_cpu_s'] / n:15.1f}"
-            f"   (load {load:.1f} -> {os.getloadavg()[0]:.1f})"
-        )
+        runs = []
+        for _ in range(max(1, args.reps)):
+            load = os.getloadavg()[0]
+            m = measure(s, args.workers, args.method)
+            n = m["frame_sets"]
+            runs.append(m)
+            print(
+                f"{s.name:24s} {n:10d} {m['wall_s']:8.1f} "
+                f"{n / m['wall_s']:8.1f} {m['parent_mb']:10.0f} {m['worker_mb']:10.0f} "
+                f"{1000 * m['parent_cpu_s'] / n:14.1f} {1000 * m['worker_cpu_s'] / n:15.1f}"
+                f"   (load {load:.1f} -> {os.getloadavg()[0]:.1f})"
+            )
+        if len(runs) > 1:
+            n = runs[0]["frame_sets"]
+            wall = min(m["wall_s"] for m in runs)
+            print(
+                f"{'  least of ' + str(len(runs)):24s} {n:10d} {wall:8.1f} {n / wall:8.1f} "
+                f"{max(m['parent_mb'] for m in runs):10.0f} "
+                f"{max(m['worker_mb'] for m in runs):10.0f} "
+                f"{1000 * min(m['parent_cpu_s'] for m in runs) / n:14.1f} "
+                f"{1000 * min(m['worker_cpu_s'] for m in runs) / n:15.1f}"
+                f"   (memory: the most)"
+            )
     print(f"(workers={args.workers}, method={args.method}; targets: >= 30 sets/s, <= 1024 MB; "
           f"CPU ms per frame set: the parent runs the 3D stage, the workers the 2D stage; "
           f"{os.cpu_count()} cores)")

@@ -631,17 +631,19 @@ def triangulate_robust(
 def _best_view_to_drop(
     cams: Sequence[Camera], Rt: NDArray, x: NDArray, xn: NDArray, used: NDArray
 ) -> NDArray:
-    """(N,) index of the view whose omission leaves the smallest worst reprojection error."""
+    """(N,) index of the view whose omission leaves the smallest worst reprojection error.
+
+    Every (view, point) omission is triangulated in one batch: the DLT and the
+    reprojection are per point, so the values are those of one call per view.
+    """
     V, N = used.shape
     score = np.full((V, N), np.inf)
-    for v in range(V):
-        cand = used[v]
-        if not np.any(cand):
-            continue
-        u = used[:, cand].copy()
-        u[v] = False
-        Xv = _dlt(Rt, xn[:, cand], u)
-        ev = _reprojection_errors(cams, Xv, x[:, cand])
-        score[v, cand] = np.max(np.where(u, ev, -np.inf), axis=0)
+    drop_v, pt = np.nonzero(used)  # each used view of each point, left out in turn
+    if drop_v.size:
+        u = used[:, pt]
+        u[drop_v, np.arange(drop_v.size)] = False
+        Xv = _dlt(Rt, xn[:, pt], u)
+        ev = _reprojection_errors(cams, Xv, x[:, pt])
+        score[drop_v, pt] = np.max(np.where(u, ev, -np.inf), axis=0)
     score[np.isnan(score)] = np.inf
     return np.argmin(score, axis=0)

@@ -303,13 +303,7 @@ def _tangent_lines_in_plane(
     """
     if not cams:
         return np.empty((0, 3)), np.empty((0, 7))
-    origins, dirs, focal = [], [], []
-    for cam, p in zip(cams, pts, strict=True):
-        o, d = _rays(cam, p)
-        origins.append(np.broadcast_to(o, d.shape))
-        dirs.append(d)
-        focal.append(np.full(len(d), 0.5 * (cam.K[0, 0] + cam.K[1, 1])))
-    o, d, f = np.vstack(origins), np.vstack(dirs), np.concatenate(focal)
+    o, d, f = _stacked_rays(cams, pts)
     basis = _plane_basis(normal)
     d_n = d @ normal
     dp = d - d_n[:, None] * normal  # in-plane component of the ray direction
@@ -330,6 +324,41 @@ def _tangent_lines_in_plane(
 #: sections share none), always from the same rays.
 _RAYS_MEMO: OrderedDict = OrderedDict()
 _RAYS_MEMO_SIZE = 64
+
+
+#: The stacked rays of recent (views, contour points) sets: a joint's plane is fitted
+#: from the same views and points with two or three normals a frame (passes).
+_STACKED_MEMO: OrderedDict = OrderedDict()
+_STACKED_MEMO_SIZE = 32
+
+
+def _stacked_rays(
+    cams: Sequence[Camera], pts: Sequence[NDArray]
+) -> tuple[NDArray, NDArray, NDArray]:
+    """Origins ``(L, 3)``, directions ``(L, 3)`` and focal lengths ``(L,)`` of all views' rays.
+
+    Read-only arrays, remembered by the exact cameras and points.
+    """
+    arrs = [np.ascontiguousarray(p, dtype=np.float64) for p in pts]
+    key = (tuple(id(c) for c in cams), tuple(a.shape for a in arrs),
+           b"".join(a.tobytes() for a in arrs))
+    hit = _STACKED_MEMO.get(key)
+    if hit is not None:
+        _STACKED_MEMO.move_to_end(key)
+        return hit[1]
+    origins, dirs, focal = [], [], []
+    for cam, p in zip(cams, arrs, strict=True):
+        o, d = _rays(cam, p)
+        origins.append(np.broadcast_to(o, d.shape))
+        dirs.append(d)
+        focal.append(np.full(len(d), 0.5 * (cam.K[0, 0] + cam.K[1, 1])))
+    out = (np.vstack(origins), np.vstack(dirs), np.concatenate(focal))
+    for a in out:
+        a.setflags(write=False)
+    _STACKED_MEMO[key] = (tuple(cams), out)  # the cameras stay alive: their ids stay theirs
+    if len(_STACKED_MEMO) > _STACKED_MEMO_SIZE:
+        _STACKED_MEMO.popitem(last=False)
+    return out
 
 
 def _rays(cam: Camera, p: NDArray) -> tuple[NDArray, NDArray]:

@@ -1,7 +1,5 @@
 """Speed changes of the 3D stage's fits and the skin model (helper speed3).
 
-* a tangent-only ellipse fit whose linear (dual-conic) start is not an ellipse tries the
-  caller's start before the 13-start grid search;
 * remembered camera constants, ``[R | t]`` stacks and undistortions give the values
   computed afresh;
 * the skin Gaussian's covariance from contiguous rows is ``np.cov``'s.
@@ -12,68 +10,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from limbscope.core import camera as C
-from limbscope.core import ellipse as E
 from limbscope.core import reconstruct as R
 from limbscope.core import segment as S
-
-
-def _tangents(e: E.Ellipse2D, angles: np.ndarray, noise: float, rng) -> np.ndarray:
-    n = np.column_stack([np.cos(angles), np.sin(angles)])
-    u, v = e.axes
-    h = np.sqrt(e.a**2 * (n @ u) ** 2 + e.b**2 * (n @ v) ** 2)
-    return np.column_stack([n, -(n @ e.centre) - h + noise * rng.normal(size=len(angles))])
-
-
-def _hyperbolic_cases(count: int):
-    """Noisy tangents of a flat ellipse whose dual-conic fit is not an ellipse."""
-    out = []
-    for seed in range(1000):
-        rng = np.random.default_rng(seed)
-        e = E.Ellipse2D([0.0, 0.0], 1.0, 0.35, rng.uniform(-1.5, 1.5))
-        lines = _tangents(e, np.sort(rng.uniform(0, 2 * np.pi, 7)), 0.08, rng)
-        mu, s = E._line_normaliser(lines)
-        if E._dual_fit(E._lines_normalised(lines, mu, s))[0] is None:
-            out.append(lines)
-            if len(out) == count:
-                return out
-    raise AssertionError("too few hyperbolic cases")
-
-
-def test_failed_dual_start_tries_the_callers_start_before_the_grid(monkeypatch):
-    calls = []
-    coarse = E._coarse_batch
-    monkeypatch.setattr(E, "_coarse_batch", lambda *a: calls.append(1) or coarse(*a))
-    init = E.Ellipse2D([0.0, 0.0], 0.7, 0.7, 0.0)
-    same = both = init_only = grid_after_init = 0
-    for lines in _hyperbolic_cases(60):
-        calls.clear()
-        fit = E.fit_ellipse_to_tangents(lines, init=init)
-        searched = bool(calls)
-        calls.clear()
-        grid = E.fit_ellipse_to_tangents(lines)  # no caller's start: the grid at once
-        assert calls, "without a caller's start a failed dual fit must search the grid"
-        if fit.ellipse is not None and not searched:
-            # the caller's start converged: no grid, and a proper ellipse that fits
-            assert fit.ellipse.b > 0 and np.isfinite(fit.rms)
-            init_only += 1
-        else:
-            grid_after_init += searched
-        if fit.ellipse is not None and grid.ellipse is not None:
-            both += 1
-            assert fit.rms <= 2.0 * grid.rms  # a local optimum at worst, not a wild one
-            same += abs(fit.rms - grid.rms) <= 1e-6 * grid.rms
-    assert init_only >= 20 and grid_after_init >= 10  # both paths are exercised
-    assert same >= 0.75 * both  # mostly the grid's own optimum
-
-
-def test_dual_start_still_comes_first():
-    rng = np.random.default_rng(5)
-    e = E.Ellipse2D([0.2, -0.1], 0.06, 0.035, 0.3)
-    lines = _tangents(e, np.linspace(0, 2 * np.pi, 8, endpoint=False), 0.0, rng)
-    far = E.Ellipse2D([5.0, 5.0], 3.0, 0.1, 1.0)  # a poor caller's start is not used
-    fit = E.fit_ellipse_to_tangents(lines, init=far)
-    assert fit.rms < 1e-9
-    np.testing.assert_allclose(fit.ellipse.centre, e.centre, atol=1e-9)
 
 
 def _camera(dist, name="c0"):
