@@ -409,18 +409,20 @@ class SkinModel:
 
     def _adaptive(self, pixels: NDArray, prior: NDArray, update: bool = True) -> NDArray:
         p = self.params
-        rg = _rg(pixels)
-        if update and int(prior.sum()) >= p.skin_min_samples:
-            sample = rg[prior]
-            step = max(1, len(sample) // 4000)  # a regular subsample is enough for 5 numbers
-            mean, cov = _robust_gaussian(sample[::step], p.skin_adapt_iterations)
+        # only the prior's pixels are fitted and tested: their chromaticity alone is needed
+        rg = _rg(pixels[prior])
+        if update and len(rg) >= p.skin_min_samples:
+            step = max(1, len(rg) // 4000)  # a regular subsample is enough for 5 numbers
+            mean, cov = _robust_gaussian(rg[::step], p.skin_adapt_iterations)
             if self.mean is not None:
                 mean = (1 - self.blend) * self.mean + self.blend * mean
                 cov = (1 - self.blend) * self.cov + self.blend * cov
             self.mean, self.cov = mean, cov
         if self.mean is None:
             return prior
-        return prior & (_mahalanobis2(rg, self.mean, self.cov) <= p.skin_mahalanobis**2)
+        out = prior.copy()
+        out[prior] = _mahalanobis2(rg, self.mean, self.cov) <= p.skin_mahalanobis**2
+        return out
 
 
 def _robust_gaussian(x: NDArray, iterations: int) -> tuple[NDArray, NDArray]:

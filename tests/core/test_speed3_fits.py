@@ -59,3 +59,29 @@ def test_skin_gaussian_covariance_is_numpys():
     mean, cov = S._fit_gaussian(x)
     np.testing.assert_array_equal(mean, x.mean(axis=0).astype(np.float64))
     np.testing.assert_array_equal(cov, np.cov(x.T.astype(np.float64)) + np.eye(2))
+
+
+def test_adaptive_skin_test_equals_the_whole_list_computation():
+    """Fitting and testing only the prior's pixels gives the whole-list answer."""
+    from limbscope.core.params import EngineParams
+
+    rng = np.random.default_rng(4)
+    skin = np.clip(rng.normal([90, 120, 190], [12, 14, 16], (6000, 3)), 0, 255)
+    other = rng.uniform(0, 255, (4000, 3))
+    pixels = np.vstack([skin, other]).astype(np.uint8)[rng.permutation(10000)]
+    params = EngineParams(skin_filter="adaptive")
+    model = S.SkinModel(params)
+    for _ in range(3):  # a blended model after a few frames
+        got = model.classify(pixels)
+    prior = S.chroma_skin_prior(pixels, params)
+    ref = prior & (S._mahalanobis2(S._rg(pixels), model.mean, model.cov)
+                   <= params.skin_mahalanobis**2)
+    np.testing.assert_array_equal(got, ref)
+    assert 0.3 * len(pixels) < got.sum() < 0.8 * len(pixels)
+    # the fitted Gaussian is the one of the prior's pixels (subsampled as before)
+    fresh = S.SkinModel(params)
+    fresh.classify(pixels)
+    rg = S._rg(pixels)[prior]
+    mean, cov = S._robust_gaussian(rg[:: max(1, len(rg) // 4000)], params.skin_adapt_iterations)
+    np.testing.assert_array_equal(fresh.mean, mean)
+    np.testing.assert_array_equal(fresh.cov, cov)
