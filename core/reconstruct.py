@@ -165,14 +165,45 @@ def joint_centres(
         Views kept after outlier rejection.
     """
     cams = rig.cameras
-    mids = np.full((len(cams), len(joints), 2), np.nan)
+    V, J = len(cams), len(joints)
+    valid = [[_valid_points(points.get(joint, {}).get(cam.name)) for cam in cams]
+             for joint in joints]
+    X, err, used = np.full((J, 3), np.nan), np.full((V, J), np.nan), np.zeros((V, J), bool)
+    # each joint is triangulated on its own (views rejected per point), so a joint whose
+    # points did not change since an earlier call (the fusion's passes) is not solved again
+    cam_ids = tuple(id(c) for c in cams)
+    keys, todo = [], []
+    for j, per_cam in enumerate(valid):
+        key = (cam_ids, float(outlier_px),
+               tuple(None if p is None else p.tobytes() for p in per_cam))
+        keys.append(key)
+        hit = _CENTRE_MEMO.get(key)
+        if hit is None:
+            todo.append(j)
+        else:
+            _CENTRE_MEMO.move_to_end(key)
+            X[j], err[:, j], used[:, j] = hit[1]
+    if not todo:
+        return X, err, used
+    mids = np.full((V, len(todo), 2), np.nan)
     for v, cam in enumerate(cams):  # one undistortion per camera for all its joints
-        seen = [(j, p) for j, joint in enumerate(joints)
-                if (p := _valid_points(points.get(joint, {}).get(cam.name))) is not None]
+        seen = [(k, p) for k, j in enumerate(todo) if (p := valid[j][v]) is not None]
         if seen:
             xn = cam.normalized(np.concatenate([p for _, p in seen])).reshape(-1, 2, 2)
-            mids[v, [j for j, _ in seen]] = cam.distort_normalized(xn.mean(axis=1))  # eq. 4.7
-    return triangulate_robust(cams, mids, outlier_px)
+            mids[v, [k for k, _ in seen]] = cam.distort_normalized(xn.mean(axis=1))  # eq. 4.7
+    Xt, et, ut = triangulate_robust(cams, mids, outlier_px)
+    for k, j in enumerate(todo):
+        X[j], err[:, j], used[:, j] = Xt[k], et[:, k], ut[:, k]
+        _CENTRE_MEMO[keys[j]] = (cams, (Xt[k].copy(), et[:, k].copy(), ut[:, k].copy()))
+        if len(_CENTRE_MEMO) > _CENTRE_MEMO_SIZE:
+            _CENTRE_MEMO.popitem(last=False)
+    return X, err, used
+
+
+#: Recent joint centres by the exact contour points of every view (see
+#: :func:`joint_centres`); the cameras stay alive so their ids stay theirs.
+_CENTRE_MEMO: OrderedDict = OrderedDict()
+_CENTRE_MEMO_SIZE = 32
 
 
 def cross_section_normals(centres: Mapping[str, NDArray]) -> dict[str, NDArray | None]:

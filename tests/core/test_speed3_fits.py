@@ -85,3 +85,54 @@ def test_adaptive_skin_test_equals_the_whole_list_computation():
     mean, cov = S._robust_gaussian(rg[:: max(1, len(rg) // 4000)], params.skin_adapt_iterations)
     np.testing.assert_array_equal(fresh.mean, mean)
     np.testing.assert_array_equal(fresh.cov, cov)
+
+
+def test_joint_centres_remembered_per_joint_equal_one_batch():
+    """Joints triangulated on their own (and remembered) give the all-joints batch's values."""
+    from limbscope.core.anatomy import JOINTS
+
+    cams = [_camera([-0.1, 0.02, 0.0, 0.0, 0.0], f"c{i}") for i in range(4)]
+    # spread the views: turn each camera about the vertical axis
+    rig_cams = []
+    for i, c in enumerate(cams):
+        a = 0.5 * i - 0.75
+        Rm = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+        rig_cams.append(C.Camera(c.name, c.image_size, c.K, c.dist, Rm, np.array([0.0, 0, 2.5])))
+    rig = C.Rig(tuple(rig_cams), "c0")
+    rng = np.random.default_rng(7)
+    centres = rng.uniform(-0.2, 0.2, (3, 3))
+    points = {}
+    for j, X in zip(JOINTS, centres, strict=True):
+        points[j] = {}
+        for cam in rig:
+            ends = np.array([X - [0.03, 0, 0], X + [0.03, 0, 0]])
+            points[j][cam.name] = cam.project(ends) + rng.normal(0, 0.3, (2, 2))
+    points["elbow"]["c2"] = points["elbow"]["c2"] + 40.0  # an outlier view to reject
+    points["wrist"]["c3"] = None
+
+    def batch(pts):  # the formulation before the per-joint memo
+        mids = np.full((4, 3, 2), np.nan)
+        for v, cam in enumerate(rig):
+            for j, joint in enumerate(JOINTS):
+                p = R._valid_points(pts[joint][cam.name])
+                if p is not None:
+                    xn = cam.normalized(p)
+                    mids[v, j] = cam.distort_normalized(xn.mean(axis=0)[None])[0]
+        return C.triangulate_robust(rig.cameras, mids, 10.0)
+
+    R._CENTRE_MEMO.clear()
+    got = R.joint_centres(rig, points, 10.0)
+    ref = batch(points)
+    for g, r in zip(got, ref, strict=True):
+        np.testing.assert_allclose(g, r, rtol=0, atol=1e-9)
+    assert not got[2][2, 1] and got[2][:, 0].all()  # the elbow's bad view was rejected
+    # one joint changed: the others come from the memo, the values stay the batch's
+    points["shoulder"]["c1"] = points["shoulder"]["c1"] + 0.5
+    got2 = R.joint_centres(rig, points, 10.0)
+    ref2 = batch(points)
+    for g, r in zip(got2, ref2, strict=True):
+        np.testing.assert_allclose(g, r, rtol=0, atol=1e-9)
+    assert not np.allclose(got2[0][0], got[0][0], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(got2[0][1:], got[0][1:])
+    got2[0][:] = 0.0  # callers own what they get
+    np.testing.assert_array_equal(R.joint_centres(rig, points, 10.0)[0], ref2[0])
