@@ -165,14 +165,45 @@ def joint_centres(
         Views kept after outlier rejection.
     """
     cams = rig.cameras
-    mids = np.full((len(cams), len(joints), 2), np.nan)
+    V, J = len(cams), len(joints)
+    valid = [[_valid_points(points.get(joint, {}).get(cam.name)) for cam in cams]
+             for joint in joints]
+    X, err, used = np.full((J, 3), np.nan), np.full((V, J), np.nan), np.zeros((V, J), bool)
+    # each joint is triangulated on its own (views rejected per point), so a joint whose
+    # points did not change since an earlier call (the fusion's passes) is not solved again
+    cam_ids = tuple(id(c) for c in cams)
+    keys, todo = [], []
+    for j, per_cam in enumerate(valid):
+        key = (cam_ids, float(outlier_px),
+               tuple(None if p is None else p.tobytes() for p in per_cam))
+        keys.append(key)
+        hit = _CENTRE_MEMO.get(key)
+        if hit is None:
+            todo.append(j)
+        else:
+            _CENTRE_MEMO.move_to_end(key)
+            X[j], err[:, j], used[:, j] = hit[1]
+    if not todo:
+        return X, err, used
+    mids = np.full((V, len(todo), 2), np.nan)
     for v, cam in enumerate(cams):  # one undistortion per camera for all its joints
-        seen = [(j, p) for j, joint in enumerate(joints)
-                if (p := _valid_points(points.get(joint, {}).get(cam.name))) is not None]
+        seen = [(k, p) for k, j in enumerate(todo) if (p := valid[j][v]) is not None]
         if seen:
             xn = cam.normalized(np.concatenate([p for _, p in seen])).reshape(-1, 2, 2)
-            mids[v, [j for j, _ in seen]] = cam.distort_normalized(xn.mean(axis=1))  # eq. 4.7
-    return triangulate_robust(cams, mids, outlier_px)
+            mids[v, [k for k, _ in seen]] = cam.distort_normalized(xn.mean(axis=1))  # eq. 4.7
+    Xt, et, ut = triangulate_robust(cams, mids, outlier_px)
+    for k, j in enumerate(todo):
+        X[j], err[:, j], used[:, j] = Xt[k], et[:, k], ut[:, k]
+        _CENTRE_MEMO[keys[j]] = (cams, (Xt[k].copy(), et[:, k].copy(), ut[:, k].copy()))
+        if len(_CENTRE_MEMO) > _CENTRE_MEMO_SIZE:
+            _CENTRE_MEMO.popitem(last=False)
+    return X, err, used
+
+
+#: Recent joint centres by the exact contour points of every view (see
+#: :func:`joint_centres`); the cameras stay alive so their ids stay theirs.
+_CENTRE_MEMO: OrderedDict = OrderedDict()
+_CENTRE_MEMO_SIZE = 32
 
 
 def cross_section_normals(centres: Mapping[str, NDArray]) -> dict[str, NDArray | None]:
@@ -303,13 +334,7 @@ def _tangent_lines_in_plane(
     """
     if not cams:
         return np.empty((0, 3)), np.empty((0, 7))
-    origins, dirs, focal = [], [], []
-    for cam, p in zip(cams, pts, strict=True):
-        o, d = _rays(cam, p)
-        origins.append(np.broadcast_to(o, d.shape))
-        dirs.append(d)
-        focal.append(np.full(len(d), 0.5 * (cam.K[0, 0] + cam.K[1, 1])))
-    o, d, f = np.vstack(origins), np.vstack(dirs), np.concatenate(focal)
+    o, d, f = _stacked_rays(cams, pts)
     basis = _plane_basis(normal)
     d_n = d @ normal
     dp = d - d_n[:, None] * normal  # in-plane component of the ray direction
@@ -330,6 +355,41 @@ def _tangent_lines_in_plane(
 #: sections share none), always from the same rays.
 _RAYS_MEMO: OrderedDict = OrderedDict()
 _RAYS_MEMO_SIZE = 64
+
+
+#: The stacked rays of recent (views, contour points) sets: a joint's plane is fitted
+#: from the same views and points with two or three normals a frame (passes).
+_STACKED_MEMO: OrderedDict = OrderedDict()
+_STACKED_MEMO_SIZE = 32
+
+
+def _stacked_rays(
+    cams: Sequence[Camera], pts: Sequence[NDArray]
+) -> tuple[NDArray, NDArray, NDArray]:
+    """Origins ``(L, 3)``, directions ``(L, 3)`` and focal lengths ``(L,)`` of all views' rays.
+
+    Read-only arrays, remembered by the exact cameras and points.
+    """
+    arrs = [np.ascontiguousarray(p, dtype=np.float64) for p in pts]
+    key = (tuple(id(c) for c in cams), tuple(a.shape for a in arrs),
+           b"".join(a.tobytes() for a in arrs))
+    hit = _STACKED_MEMO.get(key)
+    if hit is not None:
+        _STACKED_MEMO.move_to_end(key)
+        return hit[1]
+    origins, dirs, focal = [], [], []
+    for cam, p in zip(cams, arrs, strict=True):
+        o, d = _rays(cam, p)
+        origins.append(np.broadcast_to(o, d.shape))
+        dirs.append(d)
+        focal.append(np.full(len(d), 0.5 * (cam.K[0, 0] + cam.K[1, 1])))
+    out = (np.vstack(origins), np.vstack(dirs), np.concatenate(focal))
+    for a in out:
+        a.setflags(write=False)
+    _STACKED_MEMO[key] = (tuple(cams), out)  # the cameras stay alive: their ids stay theirs
+    if len(_STACKED_MEMO) > _STACKED_MEMO_SIZE:
+        _STACKED_MEMO.popitem(last=False)
+    return out
 
 
 def _rays(cam: Camera, p: NDArray) -> tuple[NDArray, NDArray]:
@@ -586,21 +646,43 @@ def _midpoint_bias(cams: Sequence[Camera], e: JointEllipse) -> float:
     :func:`~limbscope.core.camera.triangulate_normalized`.
     """
     u, v = e.major, _cross(e.normal, e.major)
-    apex = np.array([cam.centre for cam in cams]) - e.centre  # (V, 3)
+    centres, Rs, ts = _pose_stacks(cams)
+    apex = centres - e.centre  # (V, 3)
     o = np.column_stack([apex @ u / e.a, apex @ v / e.b])
     r = np.hypot(o[:, 0], o[:, 1])
     if np.any(r <= 1.0):
         return float("nan")  # a camera inside the cylinder
     t = np.arctan2(o[:, 1], o[:, 0])[:, None] + np.array([1.0, -1.0]) * np.arccos(1.0 / r)[:, None]
     q = e.centre + (e.a * np.cos(t))[..., None] * u + (e.b * np.sin(t))[..., None] * v  # (V, 2, 3)
-    Xc = np.einsum("vij,vkj->vki", np.stack([cam.R for cam in cams]), q) + np.stack(
-        [cam.t for cam in cams])[:, None, :]  # (V, 2, 3) in each camera's frame
+    Xc = np.einsum("vij,vkj->vki", Rs, q) + ts[:, None, :]  # (V, 2, 3) in each camera's frame
     use = np.all(Xc[..., 2] > 0.0, axis=1)  # both points in front of the camera
     if use.sum() < 2:
         return float("nan")
     xn = np.mean(Xc[use, :, :2] / Xc[use, :, 2:3], axis=1)  # (V, 2) midpoints, eq. 4.7
     X = triangulate_normalized([c for c, u in zip(cams, use, strict=True) if u], xn[:, None, :])
     return float((X[0] - e.centre) @ e.normal)
+
+
+#: Camera centres, rotations and translations stacked per camera tuple (read-only):
+#: :func:`_midpoint_bias` runs a dozen times a frame with the same few view subsets.
+_POSE_MEMO: dict[tuple[int, ...], tuple[tuple[Camera, ...], tuple[NDArray, NDArray, NDArray]]] = {}
+_POSE_MEMO_SIZE = 64
+
+
+def _pose_stacks(cams: Sequence[Camera]) -> tuple[NDArray, NDArray, NDArray]:
+    """``(V, 3)`` centres, ``(V, 3, 3)`` rotations and ``(V, 3)`` translations of ``cams``."""
+    key = tuple(id(c) for c in cams)
+    hit = _POSE_MEMO.get(key)
+    if hit is not None:
+        return hit[1]
+    out = (np.array([cam.centre for cam in cams]), np.stack([cam.R for cam in cams]),
+           np.stack([cam.t for cam in cams]))
+    for a in out:
+        a.setflags(write=False)
+    if len(_POSE_MEMO) >= _POSE_MEMO_SIZE:
+        _POSE_MEMO.pop(next(iter(_POSE_MEMO)))
+    _POSE_MEMO[key] = (tuple(cams), out)  # the cameras stay alive: their ids stay theirs
+    return out
 
 
 # --------------------------------------------------------------------- gate
