@@ -71,6 +71,7 @@ from limbscope.core.medial import (
 from limbscope.core.params import EngineParams
 from limbscope.core.segment import (
     BackgroundModel,
+    Segmentation,
     SkinModel,
     segment_view,
     side_direction,
@@ -151,6 +152,8 @@ class ViewState:
     d_contour: dict[str, NDArray] = field(default_factory=dict)
     shoulders: deque = field(default_factory=lambda: deque(maxlen=15))
     mask: NDArray | None = None
+    #: frames in a row the torso cue contradicted ``shoulders`` (joints2d._orient)
+    torso_against: int = 0
 
 
 # ---------------------------------------------------------------------------
@@ -363,21 +366,44 @@ def _contour_d(fr: _Frame) -> NDArray:
 
 
 def _orient(
-    fr: _Frame, state: ViewState, predicted: dict | None, head_px: NDArray | None = None
-) -> None:
+    fr: _Frame,
+    state: ViewState,
+    predicted: dict | None,
+    head_px: NDArray | None = None,
+    contact: tuple[float, float] | None = None,
+) -> int:
     """Reorder the medial line so that index 0 is the shoulder end.
 
     Cues, first decisive one wins: the 3D prediction; an end on the image
     border is the hand's (a framed subject's shoulder is in view, the hand
     can leave it); the end clearly nearer (ratio 0.7) the median of the last
     15 shoulders of this view (the previous frame alone locks in a single
-    wrong frame); the thicker
-    end (upper arm wider than forearm, 5-30 % in from each end); when the
-    thickness differs by under 5 %, the end nearer the head.  (Nearer-the-head
-    first was measured worse on the phantom: a forearm across the chest puts
-    the hand nearer the head than the shoulder.)
+    wrong frame); the thicker end (upper arm wider than forearm, 5-30 % in
+    from each end); when the thickness differs by under 5 %, the end nearer
+    the head.  (Nearer-the-head first was measured worse on the phantom: a
+    forearm across the chest puts the hand nearer the head than the shoulder.)
+
+    The recent shoulders lock in whatever the first frames decided.  The
+    torso cue (``contact``, default method: the end that runs into the
+    trunk, :func:`_end_contacts`) checks them: when it contradicts them in
+    more than ``orient_torso_patience`` frames in a row (a frame where it
+    agrees resets the count) it wins and the history restarts from its end.
+    It decides nothing on its own: a hand lying on the trunk makes it point
+    at the hand.  Measured on the phantoms' motion sessions, all views,
+    frames whose two ends the truth tells apart (the 2D stage replayed on
+    saved masks), frames with the shoulder end wrong:
+    light-lab4 135 -> 39 of 828 (one view locked the wrong way for 100
+    frames from frame 1), default 14 -> 15 of 863, dark-ring3 7 -> 7 of 656.
+    Ranked above the thickness (deciding wherever the history is not
+    decisive) it gave 108 / 11 / 81, and 80 / 18 / 79 with the looser
+    thresholds 0.25 / 0.5: early or brief wrong votes then lock in.
+
+    Returns the new count of frames in a row the torso cue contradicted
+    the recent shoulders, or -1 when it overruled them (the caller restarts
+    this view's shoulder history).
     """
     p0, p1 = fr.med.points[0], fr.med.points[-1]
+    against = state.torso_against
     flip: bool | None = None
     if predicted:
         if predicted.get("shoulder") is not None:
@@ -390,12 +416,17 @@ def _orient(
         b0, b1 = _on_border(p0, fr.size), _on_border(p1, fr.size)
         if b0 != b1:
             flip = b0
+    torso = None if contact is None or flip is not None else _torso_vote(contact, fr.params)
     if flip is None and state.shoulders:
         # the shoulder barely moves: anchor on the median of recent shoulders, when decisive
         q = np.median(np.array(state.shoulders), axis=0)
         d0, d1 = np.hypot(*(p0 - q)), np.hypot(*(p1 - q))
         if min(d0, d1) < 0.7 * max(d0, d1):
             flip = bool(d1 < d0)
+            if torso is not None:
+                against = against + 1 if torso != flip else 0
+                if against > fr.params.orient_torso_patience:
+                    flip, against = torso, -1
     if flip is None:
         r, s, L = fr.med.radius, fr.s, fr.med.length
         a = r[(s >= 0.05 * L) & (s <= 0.3 * L)]
@@ -411,6 +442,73 @@ def _orient(
         fr.D = fr.D[::-1].copy()
         fr.c_near = len(fr.med.points) - 1 - fr.c_near
         fr.c_side = -fr.c_side
+    return against
+
+
+def _torso_vote(contact: tuple[float, float], params: EngineParams) -> bool | None:
+    """True (flip) when end 1 runs into the body and end 0 does not; None when not decisive."""
+    c0, c1 = contact
+    hi, lo = max(c0, c1), min(c0, c1)
+    if hi >= params.orient_torso_min and lo <= params.orient_torso_ratio * hi:
+        return bool(c1 > c0)
+    return None
+
+
+def _end_contacts(
+    fr: _Frame, mask: NDArray, foreground: NDArray, skin: NDArray
+) -> tuple[float, float] | None:
+    """How much each end of the medial line runs into the body: the torso cue of :func:`_orient`.
+
+    The shoulder end of an arm silhouette continues into the trunk (shirt,
+    torso: foreground that is not skin); the hand end ends in background, or
+    touches the body only where the hand lies on it.  For each end, the
+    band ``orient_torso_band_frac`` limb radii wide just outside the arm
+    silhouette, within ``orient_torso_reach_frac`` radii of the end point
+    and not behind it (its half-plane along the end's outward direction,
+    from half a radius back), and the fraction of that band that is
+    non-skin foreground after an opening by a disc
+    ``orient_torso_open_frac`` radii across (fingers, mixed edge pixels and
+    specks are thinner than the limb; a trunk is not).  Every length is in
+    units of the limb's median radius, so the cue is free of image scale.
+    Returns (end 0, end 1), or None when no band pixel exists (a mask
+    filling its image).
+    """
+    p = fr.params
+    pts = fr.med.points
+    r = max(float(np.median(fr.med.radius)), 1.0)
+    band = max(2, int(np.ceil(p.orient_torso_band_frac * r)))
+    reach = p.orient_torso_reach_frac * r
+    k_open = 2 * int(round(0.5 * p.orient_torso_open_frac * r)) + 1
+    H, W = mask.shape
+    L = fr.med.length
+    out = []
+    for end in (0, len(pts) - 1):
+        q = pts[end]
+        s_in = min(2.0 * r, 0.25 * L)  # the end's outward direction from this far in
+        i = int(np.argmin(np.abs(fr.s - (s_in if end == 0 else L - s_in))))
+        u = _unit(q - pts[i])
+        half = int(np.ceil(reach)) + band + 1
+        x0, y0 = max(0, int(q[0]) - half), max(0, int(q[1]) - half)
+        x1, y1 = min(W, int(q[0]) + half + 1), min(H, int(q[1]) + half + 1)
+        m = k_open  # the opening needs the body around the window too
+        X0, Y0, X1, Y1 = max(0, x0 - m), max(0, y0 - m), min(W, x1 + m), min(H, y1 + m)
+        body = cv2.bitwise_and(foreground[Y0:Y1, X0:X1], cv2.bitwise_not(skin[Y0:Y1, X0:X1]))
+        if k_open > 1:
+            disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k_open, k_open))
+            body = cv2.morphologyEx(body, cv2.MORPH_OPEN, disc)
+        body = body[y0 - Y0 : y1 - Y0, x0 - X0 : x1 - X0]
+        arm = mask[y0:y1, x0:x1]
+        disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * band + 1, 2 * band + 1))
+        ring = (cv2.dilate(arm, disc) > 0) & (arm == 0)
+        yy, xx = np.mgrid[y0:y1, x0:x1]
+        dx, dy = xx - q[0], yy - q[1]
+        ring &= dx * dx + dy * dy <= (reach + band) ** 2
+        ring &= dx * u[0] + dy * u[1] >= -0.5 * r
+        n = int(np.count_nonzero(ring))
+        if n == 0:
+            return None
+        out.append(float(np.count_nonzero(body[ring])) / n)
+    return out[0], out[1]
 
 
 def _on_border(q: NDArray, size: tuple[int, int], margin: float = 2.0) -> bool:
@@ -836,6 +934,8 @@ def locate_joints(
     state: ViewState | None = None,
     predicted: dict[str, Iterable[float]] | None = None,
     head_px: NDArray | None = None,
+    foreground: NDArray | None = None,
+    skin: NDArray | None = None,
 ) -> tuple[_Result, MedialLine, NDArray]:
     """Find shoulder, elbow and wrist contour points in one arm silhouette.
 
@@ -851,12 +951,16 @@ def locate_joints(
     head_px : (2,), optional
         The head centre from the segmentation: breaks a thickness tie in
         favour of the end nearer to it (default method only).
+    foreground, skin : (H, W) uint8, optional
+        The frame's foreground and skin masks (:class:`~limbscope.core.segment.Segmentation`):
+        with both, an end that runs into non-skin foreground (the trunk) is the
+        shoulder's (default method with ``orient_torso``; see :func:`_end_contacts`).
 
     Returns
     -------
     result, medial line (ordered from the shoulder end), contour (C, 2)
     """
-    res, med, contour, _ = _locate(mask, params, state, predicted, head_px)
+    res, med, contour, _, _ = _locate(mask, params, state, predicted, head_px, foreground, skin)
     return res, med, contour
 
 
@@ -866,8 +970,11 @@ def _locate(
     state: ViewState | None,
     predicted: dict[str, Iterable[float]] | None,
     head_px: NDArray | None,
-) -> tuple[_Result, MedialLine, NDArray, _Frame | None]:
-    """:func:`locate_joints`, also returning the frame analysis (None when empty)."""
+    foreground: NDArray | None = None,
+    skin: NDArray | None = None,
+) -> tuple[_Result, MedialLine, NDArray, _Frame | None, int]:
+    """:func:`locate_joints`, also returning the frame analysis (None when empty) and
+    :func:`_orient`'s torso count (-1: restart the shoulder history)."""
     p = params or EngineParams()
     st = state or ViewState()
     pred = None if p.method == "thesis" else predicted
@@ -876,8 +983,18 @@ def _locate(
     if isinstance(fr, str):
         for j in JOINTS:
             res.reason[j] = fr
-        return res, EMPTY_MEDIAL, contour_of(mask) if mask.any() else np.zeros((0, 2)), None
-    _orient(fr, st, pred, None if p.method == "thesis" else head_px)
+        empty = contour_of(mask) if mask.any() else np.zeros((0, 2))
+        return res, EMPTY_MEDIAL, empty, None, st.torso_against
+    contact = None
+    if (
+        p.method != "thesis"
+        and p.orient_torso
+        and st.shoulders  # the cue only checks the recent shoulders
+        and foreground is not None
+        and skin is not None
+    ):
+        contact = _end_contacts(fr, mask, foreground, skin)
+    against = _orient(fr, st, pred, None if p.method == "thesis" else head_px, contact)
     _end_joints(fr, res)
     if p.method != "thesis":
         _provisional_wrist(fr, res)
@@ -885,7 +1002,7 @@ def _locate(
     _wrist(fr, res, pred)
     if res.points["elbow"] is None and p.method != "thesis":
         _elbow_guess(fr, st, res, pred)
-    return res, fr.med, fr.contour, fr
+    return res, fr.med, fr.contour, fr, against
 
 
 def _update_state(
@@ -990,7 +1107,9 @@ class ViewTracker:
         )
         self.last_segmentation = seg
         head = None if seg.head is None else seg.head[0]
-        return self.observe(frame, seg.arm, predicted, isolation=seg.rule, head_px=head)
+        return self.observe(
+            frame, seg.arm, predicted, isolation=seg.rule, head_px=head, segmentation=seg
+        )
 
     def observe(
         self,
@@ -999,14 +1118,28 @@ class ViewTracker:
         predicted: dict[str, Iterable[float]] | None = None,
         isolation: str = "",
         head_px: NDArray | None = None,
+        segmentation: Segmentation | None = None,
     ) -> ViewObservation:
-        """Locate the joints in a given arm silhouette and update this view's state."""
-        res, med, contour, fr = _locate(mask, self.params, self.state, predicted, head_px)
+        """Locate the joints in a given arm silhouette and update this view's state.
+
+        ``segmentation`` (the frame's :func:`~limbscope.core.segment.segment_view`
+        products) lends its foreground and skin masks to the torso cue of :func:`_orient`.
+        """
+        fg = None if segmentation is None else segmentation.foreground
+        skin = None if segmentation is None else segmentation.skin
+        res, med, contour, fr, against = _locate(
+            mask, self.params, self.state, predicted, head_px, fg, skin
+        )
         area = cv2.countNonZero(mask) if mask.dtype == np.uint8 else int(np.count_nonzero(mask))
+        if against < 0:  # the torso cue overruled the recent shoulders: they restart here
+            self.state.shoulders.clear()
+        self.state.torso_against = max(against, 0)
         if med.length > 0:
             _update_state(self.state, res, contour, self.params, mask, med, fr)
         else:
-            self.state = ViewState(shoulders=self.state.shoulders)
+            self.state = ViewState(
+                shoulders=self.state.shoulders, torso_against=self.state.torso_against
+            )
         return ViewObservation(
             camera=self.camera,
             frame=int(frame),

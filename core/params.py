@@ -30,6 +30,7 @@ _BOOL_FIELDS = (
     "skin_unmix_outline",
     "skin_edge_shadow_line",
     "skin_edge_skip_concave",
+    "orient_torso",
 )
 
 #: Reference image size of the thesis' pixel thresholds (section 4.4: 640 x 480).
@@ -257,6 +258,25 @@ class EngineParams:
     elbow_length_ratio: float = 0.56
     wrist_min_depth_frac: float = 0.12
     wrist_min_offset_frac: float = 0.25
+    #: joints2d._orient, default method: the torso cue -- the end of the arm silhouette that
+    #: runs into non-skin foreground (shirt, trunk) is the shoulder's (joints2d._end_contacts)
+    orient_torso: bool = True
+    #: torso cue: width of the band just outside the silhouette, in median limb radii
+    orient_torso_band_frac: float = 1.0
+    #: torso cue: the band is taken within this many limb radii of each end point
+    orient_torso_reach_frac: float = 2.0
+    #: torso cue: the non-skin foreground is opened by a disc this many limb radii across
+    #: (fingers, mixed edge pixels and specks are thinner than the limb, a trunk is not)
+    orient_torso_open_frac: float = 1.0
+    #: torso cue: decisive when one end's band is at least this fraction body (more than half
+    #: of it: the trunk; a hand lying on the trunk was measured at 0.15-0.5 on the phantoms)...
+    orient_torso_min: float = 0.5
+    #: ...and the other end's at most this fraction of it (0.25 / 0.5 let hands on the trunk
+    #: flip views: 80 frames wrong against 39 on light-lab4 motion, 79 against 7 on dark-ring3)
+    orient_torso_ratio: float = 0.2
+    #: torso cue: frames in a row it may contradict the view's recent shoulders before it
+    #: wins and they restart (fusion's RELABEL_PATIENCE for the views' labels, likewise 5)
+    orient_torso_patience: int = 5
 
     def __post_init__(self) -> None:
         _choice(self, "method", METHODS)
@@ -295,6 +315,10 @@ class EngineParams:
             "skin_edge_max_alpha",
             "skin_edge_max_residual",
             "skin_edge_noise",
+            "orient_torso_band_frac",
+            "orient_torso_reach_frac",
+            "orient_torso_open_frac",
+            "orient_torso_min",
         )
         for name in positive:
             if getattr(self, name) <= 0:
@@ -312,6 +336,7 @@ class EngineParams:
             "skin_max_chroma",
             "skin_edge_frac",
             "skin_edge_min_alpha",
+            "orient_torso_ratio",
         )
         for name in fractions:
             if not 0 <= getattr(self, name) < 1:
@@ -334,7 +359,7 @@ class EngineParams:
             raise ValueError("EngineParams.skin_hue_min_deg: must be below skin_hue_max_deg")
         if self.skin_min_chroma >= self.skin_max_chroma:
             raise ValueError("EngineParams.skin_min_chroma: must be below skin_max_chroma")
-        for name in ("skin_adapt_iterations", "skin_min_samples"):
+        for name in ("skin_adapt_iterations", "skin_min_samples", "orient_torso_patience"):
             v = getattr(self, name)
             if int(v) != v or v < 0:
                 raise ValueError(f"EngineParams.{name}: must be a non-negative integer, got {v!r}")
