@@ -259,8 +259,14 @@ class EngineParams:
     wrist_min_depth_frac: float = 0.12
     wrist_min_offset_frac: float = 0.25
     #: joints2d._orient, default method: the torso cue -- the end of the arm silhouette that
-    #: runs into non-skin foreground (shirt, trunk) is the shoulder's (joints2d._end_contacts)
-    orient_torso: bool = True
+    #: runs into non-skin foreground (shirt, trunk) is the shoulder's (joints2d._end_contacts);
+    #: it overrules a view's recent shoulders that it keeps contradicting.  Off (opt-in): on
+    #: the motion sessions (fusion as of dd21af8) default and dark-ring3 give identical
+    #: figures; light-lab4 cov 52/58/48 -> 52/58/54 %, max yaw 25.0 -> 21.4, roll 33.7 ->
+    #: 15.8 deg, but on the 62 frames both estimate yaw MAE 3.20 -> 3.48, pitch 1.55 -> 1.65,
+    #: and radius -0.21 -> +0.74 in: not shown better overall (2D labels: 135 -> 39 of 828
+    #: light-lab4 view-frames with the shoulder end wrong)
+    orient_torso: bool = False
     #: torso cue: width of the band just outside the silhouette, in median limb radii
     orient_torso_band_frac: float = 1.0
     #: torso cue: the band is taken within this many limb radii of each end point

@@ -17,7 +17,7 @@ from limbscope.core import joints2d as J
 from limbscope.core.params import EngineParams
 from limbscope.core.segment import Segmentation
 
-DEFAULT = EngineParams()
+DEFAULT = EngineParams(orient_torso=True)  # opt-in
 
 
 def scene(k: float = 1.0, hand_on_torso: bool = False):
@@ -70,7 +70,8 @@ def test_thicker_hand_wins_alone_and_the_torso_cue_overrules_it():
     # ...until the torso cue has contradicted them for more than `patience` frames
     assert not any(ok_with[: patience + 1])
     assert all(ok_with[patience + 1 :])
-    # the cue can be switched off
+    # the cue can be switched off (and is by default)
+    assert not EngineParams().orient_torso
     off = J.ViewTracker("c", DEFAULT.with_(orient_torso=False))
     assert not any(torso_end_is_shoulder(off.observe(f, arm, segmentation=seg)) for f in range(10))
 
