@@ -613,7 +613,8 @@ class FrameFusion:
         2. *Which end is the shoulder*: the previous frame's 3D state (the
            shoulder barely moves between frames), unless most views' own
            labels have contradicted it for :data:`RELABEL_PATIENCE` frames in
-           a row — then the views win, so one wrong start cannot lock in.
+           a row — then the views win, so one wrong start cannot lock in, and
+           the overruled track is dropped (:meth:`_restart_shoulder_track`).
         """
         names = [
             n
@@ -658,6 +659,7 @@ class FrameFusion:
                 mirror = tracked_mirror
             else:
                 self._label_disagreement = 0
+                self._restart_shoulder_track()
         if np.all(np.isfinite(A)) and np.all(np.isfinite(B)):
             shoulder, wrist = (B, A) if mirror else (A, B)
             if self._stationary_end_disagrees(shoulder, wrist):
@@ -668,6 +670,29 @@ class FrameFusion:
                     points["wrist"][n],
                     points["shoulder"][n],
                 )
+
+    def _restart_shoulder_track(self) -> None:
+        """Drop a shoulder track the views' labels have overruled (it followed the hand).
+
+        The shoulder's and wrist's last states and the shoulder track restart
+        and the two end tracks swap.  Kept, the overruled track came back the
+        next frame: the true shoulder, far from the remembered one
+        (:data:`SHOULDER_WANDER_M`), was rejected as implausible, the last
+        shoulder state stayed on the hand, and after another
+        :data:`RELABEL_PATIENCE` frames the same happened again (light-lab4
+        motion, skin2's o1 2D set: shoulder coverage 22 %, the hand tracked
+        as the shoulder over most of the session).  Measured (fusion only,
+        light-lab4 motion): o1 coverage S/E/W 22/60/41 -> 44/54/52 %, yaw MAE
+        25.7 -> 20.5 deg (n 38 -> 50), elbow 10.0 -> 7.4 (n 20 -> 35); U0
+        52/64/49 -> 52/66/47, yaw 12.8 -> 10.9.  Swapping the ends' section
+        sizes and the segment lengths as well was measured worse on U0 (yaw
+        MAE 15.8, elbow coverage 48 %): those were learned mostly from frames
+        whose labels were right.
+        """
+        self.shoulder_track = deque(maxlen=LENGTH_MEMORY)
+        for j in ("shoulder", "wrist"):
+            self.previous.pop(j, None)
+        self._end_tracks = (self._end_tracks[1], self._end_tracks[0])
 
     def _stationary_end_disagrees(self, shoulder: NDArray, wrist: NDArray) -> bool:
         """True when the arm's two ends have been labelled the wrong way round for a while.
