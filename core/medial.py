@@ -499,7 +499,8 @@ def _box(mask: NDArray) -> tuple[int, int, int, int]:
 
 def _binary(mask: NDArray) -> NDArray:
     """(H, W) uint8: 255 where ``mask > 0``, else 0."""
-    if mask.dtype == np.uint8:
+    if mask.dtype == np.uint8 and mask.size > 1:
+        # (OpenCV takes a 1 x 1 array for a scalar: cv2.compare then returns 4 x 1)
         return cv2.compare(mask, 0, cv2.CMP_GT)
     return np.where(mask > 0, 255, 0).astype(np.uint8)
 

@@ -110,6 +110,21 @@ def test_medial_line_is_empty_for_an_empty_mask():
     assert ml.length == 0 and ml.points.shape == (0, 2)
 
 
+@pytest.mark.parametrize("shape", [(1, 1), (1, 2), (4, 1)])
+def test_a_silhouette_of_one_pixel_row_or_column_is_thinned_without_error(shape):
+    """A 1 x 1 box (a lone pixel) once crashed the thinning: OpenCV reads a 1 x 1
+    array as a scalar, so comparing it gave a 4 x 1 result (light-lab4 elbow session)."""
+    from limbscope.core.medial import thin_silhouette
+
+    m = np.zeros((20, 20), np.uint8)
+    m[5 : 5 + shape[0], 7 : 7 + shape[1]] = 255
+    t = thin_silhouette(m)
+    assert t is not None and t.box == (7, 5, shape[1], shape[0])
+    assert t.crop.shape == (shape[0] + 2 * t.pad, shape[1] + 2 * t.pad)
+    assert int(t.crop.sum()) == 255 * shape[0] * shape[1]
+    assert medial_line(m).length < 5.0  # a speck has no meaningful medial line
+
+
 def test_contour_points_lie_on_the_mask_boundary():
     m = _capsule((200, 300), (60, 100), (240, 120), 18)
     c = contour_of(m)
