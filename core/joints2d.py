@@ -385,8 +385,9 @@ def _orient(
 
     The recent shoulders lock in whatever the first frames decided.  The
     torso cue (``contact``; default method with ``orient_torso``, opt-in:
-    the end that runs into the trunk, :func:`_end_contacts`) checks them: when it contradicts them in
-    more than ``orient_torso_patience`` frames in a row (a frame where it
+    the end that runs into the trunk, :func:`_end_contacts`) checks them:
+    when it contradicts them in more than ``orient_torso_patience`` frames
+    in a row (a frame where it
     agrees resets the count) it wins and the history restarts from its end.
     It decides nothing on its own: a hand lying on the trunk makes it point
     at the hand.  Measured on the phantoms' motion sessions, all views,
