@@ -18,7 +18,6 @@ array([[320., 240.]])
 from __future__ import annotations
 
 import re
-from collections import OrderedDict
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -26,6 +25,7 @@ from functools import cached_property
 import cv2
 import numpy as np
 from limbscope.core.errors import CalibrationError
+from limbscope.core.memo import Memo
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
@@ -248,10 +248,8 @@ class Camera:
         # undistorts the same few contour points several times a frame
         x = np.ascontiguousarray(x)
         key = (len(x), x.tobytes())
-        memo = self._undistorted
-        hit = memo.get(key)
+        hit = self._undistorted.get(key)
         if hit is not None:
-            memo.move_to_end(key)
             return hit.copy()
         out = np.full_like(x, np.nan)
         ok = np.all(np.isfinite(x), axis=1)
@@ -259,15 +257,13 @@ class Camera:
             src = np.ascontiguousarray(x[ok]).reshape(-1, 1, 2)
             und = cv2.undistortPoints(src, self.K, self.dist, criteria=_UNDISTORT_CRITERIA)
             out[ok] = und.reshape(-1, 2)
-        memo[key] = out.copy()
-        if len(memo) > _UNDISTORT_MEMO_SIZE:
-            memo.popitem(last=False)
+        self._undistorted.put(key, out.copy())
         return out
 
     @cached_property
-    def _undistorted(self) -> OrderedDict:
-        """Recent :meth:`normalized` results by their exact input pixels (small LRU)."""
-        return OrderedDict()
+    def _undistorted(self) -> Memo:
+        """Recent :meth:`normalized` results by their exact input pixels."""
+        return Memo(_UNDISTORT_MEMO_SIZE)
 
     def undistort_pixels(self, x: ArrayLike) -> NDArray:
         """Distorted pixels ``(N, 2)`` -> undistorted pixels ``(N, 2)`` (same K, no distortion)."""
@@ -527,8 +523,7 @@ def _reprojection_errors(cams: Sequence[Camera], X: NDArray, x: NDArray) -> NDAr
 
 #: ``[R | t]`` stacks of recent camera tuples (the fusion triangulates with the same
 #: few view subsets many times a frame); the cameras are kept so their ids stay theirs.
-_RT_MEMO: dict[tuple[int, ...], tuple[tuple[Camera, ...], NDArray]] = {}
-_RT_MEMO_SIZE = 64
+_RT_MEMO = Memo(64)
 
 
 def _rt_stack(cams: Sequence[Camera]) -> NDArray:
@@ -536,14 +531,11 @@ def _rt_stack(cams: Sequence[Camera]) -> NDArray:
     key = tuple(id(c) for c in cams)
     hit = _RT_MEMO.get(key)
     if hit is not None:
-        return hit[1]
+        return hit
     pairs = (c._require_extrinsics() for c in cams)
     Rt = np.stack([np.hstack([R, t[:, None]]) for R, t in pairs])
     Rt.setflags(write=False)
-    if len(_RT_MEMO) >= _RT_MEMO_SIZE:
-        _RT_MEMO.pop(next(iter(_RT_MEMO)))
-    _RT_MEMO[key] = (tuple(cams), Rt)
-    return Rt
+    return _RT_MEMO.put(key, Rt, owners=tuple(cams))
 
 
 def triangulate(cams: Sequence[Camera], x: ArrayLike) -> tuple[NDArray, NDArray]:

@@ -49,7 +49,6 @@ Steps:
 from __future__ import annotations
 
 import math
-from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Literal
@@ -72,6 +71,7 @@ from limbscope.core.ellipse import (
     fit_perspective_ellipse,
     tangent_residuals,
 )
+from limbscope.core.memo import Memo
 from numpy.typing import NDArray
 
 __all__ = [
@@ -181,8 +181,7 @@ def joint_centres(
         if hit is None:
             todo.append(j)
         else:
-            _CENTRE_MEMO.move_to_end(key)
-            X[j], err[:, j], used[:, j] = hit[1]
+            X[j], err[:, j], used[:, j] = hit
     if not todo:
         return X, err, used
     mids = np.full((V, len(todo), 2), np.nan)
@@ -194,16 +193,13 @@ def joint_centres(
     Xt, et, ut = triangulate_robust(cams, mids, outlier_px)
     for k, j in enumerate(todo):
         X[j], err[:, j], used[:, j] = Xt[k], et[:, k], ut[:, k]
-        _CENTRE_MEMO[keys[j]] = (cams, (Xt[k].copy(), et[:, k].copy(), ut[:, k].copy()))
-        if len(_CENTRE_MEMO) > _CENTRE_MEMO_SIZE:
-            _CENTRE_MEMO.popitem(last=False)
+        _CENTRE_MEMO.put(keys[j], (Xt[k].copy(), et[:, k].copy(), ut[:, k].copy()), cams)
     return X, err, used
 
 
 #: Recent joint centres by the exact contour points of every view (see
 #: :func:`joint_centres`); the cameras stay alive so their ids stay theirs.
-_CENTRE_MEMO: OrderedDict = OrderedDict()
-_CENTRE_MEMO_SIZE = 32
+_CENTRE_MEMO = Memo(32)
 
 
 def cross_section_normals(centres: Mapping[str, NDArray]) -> dict[str, NDArray | None]:
@@ -353,14 +349,12 @@ def _tangent_lines_in_plane(
 #: Silhouette rays of recent contour points by camera and exact pixels: the fusion
 #: fits a joint's plane several times a frame (passes, re-measured points, palm
 #: sections share none), always from the same rays.
-_RAYS_MEMO: OrderedDict = OrderedDict()
-_RAYS_MEMO_SIZE = 64
+_RAYS_MEMO = Memo(64)
 
 
 #: The stacked rays of recent (views, contour points) sets: a joint's plane is fitted
 #: from the same views and points with two or three normals a frame (passes).
-_STACKED_MEMO: OrderedDict = OrderedDict()
-_STACKED_MEMO_SIZE = 32
+_STACKED_MEMO = Memo(32)
 
 
 def _stacked_rays(
@@ -375,8 +369,7 @@ def _stacked_rays(
            b"".join(a.tobytes() for a in arrs))
     hit = _STACKED_MEMO.get(key)
     if hit is not None:
-        _STACKED_MEMO.move_to_end(key)
-        return hit[1]
+        return hit
     origins, dirs, focal = [], [], []
     for cam, p in zip(cams, arrs, strict=True):
         o, d = _rays(cam, p)
@@ -386,10 +379,7 @@ def _stacked_rays(
     out = (np.vstack(origins), np.vstack(dirs), np.concatenate(focal))
     for a in out:
         a.setflags(write=False)
-    _STACKED_MEMO[key] = (tuple(cams), out)  # the cameras stay alive: their ids stay theirs
-    if len(_STACKED_MEMO) > _STACKED_MEMO_SIZE:
-        _STACKED_MEMO.popitem(last=False)
-    return out
+    return _STACKED_MEMO.put(key, out, owners=tuple(cams))
 
 
 def _rays(cam: Camera, p: NDArray) -> tuple[NDArray, NDArray]:
@@ -398,15 +388,11 @@ def _rays(cam: Camera, p: NDArray) -> tuple[NDArray, NDArray]:
     key = (id(cam), arr.shape, arr.tobytes())
     hit = _RAYS_MEMO.get(key)
     if hit is not None:
-        _RAYS_MEMO.move_to_end(key)
-        return hit[1]
+        return hit
     o, d = cam.rays(arr)
     o.setflags(write=False)
     d.setflags(write=False)
-    _RAYS_MEMO[key] = (cam, (o, d))  # the camera stays alive: its id stays its own
-    if len(_RAYS_MEMO) > _RAYS_MEMO_SIZE:
-        _RAYS_MEMO.popitem(last=False)
-    return o, d
+    return _RAYS_MEMO.put(key, (o, d), owners=cam)
 
 
 def tangent_direction_condition(lines: NDArray) -> float:
@@ -476,20 +462,15 @@ def original_ellipse_multi(
     key = (*_memo_key(cams, pts, centre, normal, robust_px), bias)
     hit = _MULTI_MEMO.get(key)
     if hit is not None:
-        _MULTI_MEMO.move_to_end(key)
-        return hit[1]
+        return hit
     out = _original_ellipse_multi(cams, pts, centre, normal, robust_px, correct_bias=bias)
-    _MULTI_MEMO[key] = (tuple(cams), out)  # the cameras stay alive: their ids stay theirs
-    if len(_MULTI_MEMO) > _MULTI_MEMO_SIZE:
-        _MULTI_MEMO.popitem(last=False)
-    return out
+    return _MULTI_MEMO.put(key, out, owners=tuple(cams))
 
 
 #: Results of recent :func:`original_ellipse_multi` calls by their exact inputs.  The
 #: fusion reconstructs a frame more than once (first pass, re-measured points, second
 #: pass); a joint whose points and plane did not change is not fitted again.
-_MULTI_MEMO: OrderedDict = OrderedDict()
-_MULTI_MEMO_SIZE = 32
+_MULTI_MEMO = Memo(32)
 
 
 def _memo_key(cams, pts, centre, normal, robust_px) -> tuple:
@@ -665,8 +646,7 @@ def _midpoint_bias(cams: Sequence[Camera], e: JointEllipse) -> float:
 
 #: Camera centres, rotations and translations stacked per camera tuple (read-only):
 #: :func:`_midpoint_bias` runs a dozen times a frame with the same few view subsets.
-_POSE_MEMO: dict[tuple[int, ...], tuple[tuple[Camera, ...], tuple[NDArray, NDArray, NDArray]]] = {}
-_POSE_MEMO_SIZE = 64
+_POSE_MEMO = Memo(64)
 
 
 def _pose_stacks(cams: Sequence[Camera]) -> tuple[NDArray, NDArray, NDArray]:
@@ -674,15 +654,12 @@ def _pose_stacks(cams: Sequence[Camera]) -> tuple[NDArray, NDArray, NDArray]:
     key = tuple(id(c) for c in cams)
     hit = _POSE_MEMO.get(key)
     if hit is not None:
-        return hit[1]
+        return hit
     out = (np.array([cam.centre for cam in cams]), np.stack([cam.R for cam in cams]),
            np.stack([cam.t for cam in cams]))
     for a in out:
         a.setflags(write=False)
-    if len(_POSE_MEMO) >= _POSE_MEMO_SIZE:
-        _POSE_MEMO.pop(next(iter(_POSE_MEMO)))
-    _POSE_MEMO[key] = (tuple(cams), out)  # the cameras stay alive: their ids stay theirs
-    return out
+    return _POSE_MEMO.put(key, out, owners=tuple(cams))
 
 
 # --------------------------------------------------------------------- gate
