@@ -811,18 +811,26 @@ def _coarse_batch(evaluate_batch, P0: NDArray, f_scale: float | None, max_nfev: 
     return P, cost
 
 
+#: A least-squares cost (normalised units, data spread ~1) below which a fit is exact.
+_EXACT_COST = 1e-24
+
+
 def _multistart(solve, starts: list[Ellipse2D], coarse=None):
     """A coarse solve from every start (stopping at an exact fit), the two best refined.
 
     ``coarse(P0) -> (P, cost)``, when given, screens all starts at once
-    (:func:`_coarse_batch`) instead of one ``solve`` per start.
+    (:func:`_coarse_batch`) instead of one ``solve`` per start.  Exact fits
+    (cost below :data:`_EXACT_COST`) tie: of several (a minimal problem has up
+    to four), the earliest start's wins -- the caller's ``init`` when given --
+    rather than whichever rounding happened to make smallest.
     """
     if len(starts) == 1:
         return solve(_pack(starts[0]), 200, 1e-10)
     if coarse is not None:
         P, cost = coarse(np.array([_pack(g) for g in starts]))
         good = np.isfinite(cost) & _proper_rows(P)
-        order = [i for i in np.argsort(cost, kind="stable") if good[i]]
+        order = [i for i in np.argsort(np.where(cost < _EXACT_COST, 0.0, cost), kind="stable")
+                 if good[i]]
         seeds = [P[i] for i in order[:2]]
     else:
         found = []
@@ -830,14 +838,16 @@ def _multistart(solve, starts: list[Ellipse2D], coarse=None):
             sol = solve(_pack(g), 15, 1e-8)
             if sol is not None:
                 found.append(sol)
-                if sol.cost < 1e-24:  # exact (normalised units): no other start can do better
+                if sol.cost < _EXACT_COST:  # exact: no other start can do better
                     break
-        found.sort(key=lambda sol: sol.cost)
+        found.sort(key=lambda sol: 0.0 if sol.cost < _EXACT_COST else sol.cost)
         seeds = [sol.x for sol in found[:2]]
     best = None
     for x in seeds:
         sol = solve(x, 200, 1e-14)
-        if sol is not None and (best is None or sol.cost < best.cost):
+        if sol is not None and (
+            best is None or (sol.cost < best.cost and best.cost >= _EXACT_COST)
+        ):
             best = sol
     return best
 

@@ -29,7 +29,10 @@ class SessionError(LimbscopeError):
 
 
 class CalibrationError(LimbscopeError):
-    """A calibration is missing a camera or holds invalid numbers (NaN, singular K, R not a rotation)."""
+    """A calibration is missing a camera or holds invalid numbers.
+
+    (NaN, a singular K, an R that is not a rotation.)
+    """
 
 
 class VideoError(LimbscopeError):

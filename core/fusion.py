@@ -36,6 +36,7 @@ import math
 from collections import deque
 from collections.abc import Mapping
 
+import cv2
 import numpy as np
 from limbscope.core.anatomy import JOINTS, JointEllipse
 from limbscope.core.axes import Axis3D, closest_point_between, segment_axis, split_medial
@@ -229,6 +230,14 @@ def _points_changed(a: Mapping[str, Mapping[str, NDArray | None]],
             if (p is None) != (q is None) or (p is not None and not np.array_equal(p, q)):
                 return True
     return False
+
+
+def _in_hidden(obs: ViewObservation, x: NDArray) -> bool:
+    """True when image point ``x`` lies in ``obs``'s hidden band (its edge included)."""
+    if obs.hidden is None:
+        return False
+    poly = np.asarray(obs.hidden, np.float32).reshape(-1, 1, 2)
+    return cv2.pointPolygonTest(poly, (float(x[0]), float(x[1])), False) >= 0
 
 
 def _plausible(e: JointEllipse | None) -> JointEllipse | None:
@@ -505,6 +514,11 @@ class FrameFusion:
         Two views can always be triangulated, right or wrong; every other view
         that sees the arm checks the result: the centre must project within
         :data:`SILHOUETTE_MARGIN` limb half-widths of that view's medial line.
+        A view abstains where the centre projects inside the head-and-neck band
+        its head removal cleared (``ViewObservation.hidden``): an arm crossing
+        the face is cut there, so its silhouette there is unknown.  (Within the
+        margin of the band instead, light-lab4's shoulders, beside the neck,
+        went unchecked: yaw errors of 180 degrees came through.)
         """
         bad: set[str] = set()
         for cam in self.rig:
@@ -520,7 +534,7 @@ class FrameFusion:
                 if c is None or j in bad:
                     continue
                 x = cam.project(np.asarray(c)[None, :])[0]
-                if not np.all(np.isfinite(x)):
+                if not np.all(np.isfinite(x)) or _in_hidden(obs, x):
                     continue
                 d = seg_b - seg_a
                 t = np.clip(

@@ -56,7 +56,7 @@ from __future__ import annotations
 
 from collections import deque
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -73,6 +73,7 @@ from limbscope.core.segment import (
     BackgroundModel,
     Segmentation,
     SkinModel,
+    head_band,
     segment_view,
     side_direction,
     up_direction,
@@ -122,6 +123,10 @@ class ViewObservation:
         The arm silhouette, for the viewer's overlays.
     isolation : str
         Which arm-isolation rule chose the silhouette.
+    hidden : (4, 2) float64 | None
+        The head-and-neck band the head removal cleared
+        (:func:`~limbscope.core.segment.head_band`): the arm may have been cut away
+        there, so this view cannot tell whether a joint lies in it.  None without a head.
     """
 
     camera: str
@@ -136,6 +141,7 @@ class ViewObservation:
     source: dict[str, str] = field(default_factory=dict)
     mask: NDArray | None = None
     isolation: str = ""
+    hidden: NDArray | None = None
 
     def found(self, joint: str) -> bool:
         """True when ``joint`` has its two contour points."""
@@ -1129,9 +1135,12 @@ class ViewTracker:
         if use_prior:
             self._carry_head(seg)
         head = None if seg.head is None else seg.head[0]
-        return self.observe(
+        obs = self.observe(
             frame, seg.arm, predicted, isolation=seg.rule, head_px=head, segmentation=seg
         )
+        if seg.head is None:
+            return obs
+        return replace(obs, hidden=head_band(seg.head, self.up_dir, self.params))
 
     def _carry_head(self, seg: Segmentation) -> None:
         """Update the head prior: it is made of the first ``head_prior_quorum`` successive

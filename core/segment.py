@@ -1014,16 +1014,9 @@ def remove_head(
     # the head-and-neck band: from above the head down to the neck base, +- half-width
     # (the whole head with the face, which protrudes from the skull's inscribed circle);
     # within the trunk (a hand raised over the head is not cut off), with a margin for the nose
-    lo = float(c @ up) - p.neck_length_scale * r_h
-    kill = _band(w, h, up, across_dir, lo, float(c @ up) + 4 * r_h)
-    side = _band(
-        w,
-        h,
-        across_dir,
-        up,
-        float(c @ across_dir) - p.head_half_width_scale * r_h,
-        float(c @ across_dir) + p.head_half_width_scale * r_h,
-    )
+    (lo, hi), (lo_x, hi_x) = _head_band_limits(c, r_h, up, across_dir, p)
+    kill = _band(w, h, up, across_dir, lo, hi)
+    side = _band(w, h, across_dir, up, lo_x, hi_x)
     kill = cv2.bitwise_and(kill, side)
     if not lost:
         near = cv2.dilate(trunk, _ellipse(k_close // f | 1))
@@ -1046,6 +1039,35 @@ def remove_head(
     out = skin.copy()
     out[y : y + h, x : x + w] = cv2.bitwise_and(sk, cv2.bitwise_not(kill))
     return out, (c + np.array([x, y], float), float(r_h))
+
+
+def _head_band_limits(
+    c: NDArray, r: float, up: NDArray, across: NDArray, p: EngineParams
+) -> tuple[tuple[float, float], tuple[float, float]]:
+    """:func:`remove_head`'s head-and-neck band around head ``c``, radius ``r``: its extent
+    along ``up`` (neck base to above the head) and along ``across`` (either side)."""
+    along = (float(c @ up) - p.neck_length_scale * r, float(c @ up) + 4 * r)
+    side = (
+        float(c @ across) - p.head_half_width_scale * r,
+        float(c @ across) + p.head_half_width_scale * r,
+    )
+    return along, side
+
+
+def head_band(
+    head: tuple[NDArray, float], up_dir: NDArray | None, params: EngineParams | None = None
+) -> NDArray:
+    """(4, 2) image polygon of the head-and-neck band :func:`remove_head` cleared for
+    ``head`` (centre, radius): where the studied arm, crossing the face or neck, may have
+    been cut away with the head."""
+    p = params or EngineParams()
+    up = np.array([0.0, -1.0]) if up_dir is None else np.asarray(up_dir, float)
+    across = np.array([-up[1], up[0]])
+    (lo, hi), (lo_x, hi_x) = _head_band_limits(np.asarray(head[0], float), head[1], up, across, p)
+    return np.array(
+        [lo * up + lo_x * across, lo * up + hi_x * across,
+         hi * up + hi_x * across, hi * up + lo_x * across]
+    )
 
 
 def _near_prior(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -320,3 +321,22 @@ def test_gated_wrist_keeps_its_centre_at_the_known_size(rig, monkeypatch):
     out2 = fusion2._sections(rec2, {}, points, known)
     assert (out2["wrist"].a, out2["wrist"].b) == pytest.approx((0.016, 0.011))
     assert fusion2._section_gated == set()
+
+
+def test_a_view_cannot_contradict_a_joint_hidden_by_its_head_removal(rig):
+    """The off-silhouette check: a view whose arm misses the joint's projection drops it,
+    unless the projection lies in the head-and-neck band that view's head removal cleared
+    (an arm crossing the face is cut there)."""
+    fusion = FrameFusion(rig, "right")
+    X = np.array([0.2, 0.2, 1.4])
+    x = rig["a"].project(X[None])[0]
+    medial = np.array([x + [150.0, 0.0], x + [250.0, 0.0]])  # the arm seen 150 px away
+    contour = np.vstack([medial + [0, 12], medial[::-1] - [0, 12]])
+    obs = _obs(medial, contour)
+    obs.points["shoulder"] = np.array([medial[0] + [0, 12], medial[0] - [0, 12]])
+    assert fusion._off_silhouette({"a": obs}, {"shoulder": X}) == {"shoulder"}
+    band = np.array([x + [-40, -60], x + [40, -60], x + [40, 20], x + [-40, 20]])
+    hidden = replace(obs, hidden=band)
+    assert fusion._off_silhouette({"a": hidden}, {"shoulder": X}) == set()
+    elsewhere = replace(obs, hidden=band + [0.0, 100.0])  # a band that does not hold it
+    assert fusion._off_silhouette({"a": elsewhere}, {"shoulder": X}) == {"shoulder"}

@@ -16,6 +16,7 @@ from limbscope.core.segment import (
     SkinModel,
     chroma_skin_prior,
     clean_mask,
+    head_band,
     isolate_arm,
     remove_head,
     rescue_shadowed_skin,
@@ -364,6 +365,19 @@ def test_remove_head_takes_face_and_neck_and_keeps_the_arms():
     assert np.hypot(*(centre - [200, 80])) <= 4 and r == pytest.approx(36, abs=3)
     assert out[88, 200] == 0 and out[125, 200] == 0  # face and neck gone
     assert (out[arm > 0] > 0).mean() >= 0.97  # the studied arm intact
+
+
+def test_head_band_holds_every_pixel_the_head_removal_cleared():
+    fg, skin, _ = _person_masks()
+    up = np.array([0.0, -1.0])
+    out, head = remove_head(skin, fg, up)
+    band = head_band(head, up).astype(np.float32).reshape(-1, 1, 2)
+    ys, xs = np.nonzero((skin > 0) & (out == 0))
+    assert len(xs) > 1000  # face and neck
+    dist = [cv2.pointPolygonTest(band, (float(x), float(y)), True) for x, y in zip(xs, ys, strict=True)]
+    assert min(dist) >= -1  # within a pixel (rasterisation) of the polygon
+    # and it is that band, not a larger box: the arm's hand (far right) lies outside
+    assert cv2.pointPolygonTest(band, (360.0, 170.0), False) < 0
 
 
 def test_remove_head_needs_a_head_thicker_than_the_limbs():
