@@ -143,7 +143,11 @@ def _ring_world(e: Mapping[str, Any], n: int) -> NDArray:
     u = np.asarray(e["major"], dtype=np.float64)
     nrm = np.asarray(e["normal"], dtype=np.float64)
     v = np.array(  # n x u without np.cross's overhead (this runs per view and frame)
-        [nrm[1] * u[2] - nrm[2] * u[1], nrm[2] * u[0] - nrm[0] * u[2], nrm[0] * u[1] - nrm[1] * u[0]]
+        [
+            nrm[1] * u[2] - nrm[2] * u[1],
+            nrm[2] * u[0] - nrm[0] * u[2],
+            nrm[0] * u[1] - nrm[1] * u[0],
+        ]
     )
     v /= math.sqrt(float(v @ v))
     return e["centre"] + _unit_circle(n) @ np.vstack([e["a"] * u, e["b"] * v])

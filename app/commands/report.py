@@ -17,8 +17,8 @@ reports), else now.  The PDF is written atomically, owner-only.
 from __future__ import annotations
 
 import argparse
-import logging
 import datetime as dt
+import logging
 import os
 from collections.abc import Sequence
 from pathlib import Path

@@ -374,7 +374,10 @@ def test_head_band_holds_every_pixel_the_head_removal_cleared():
     band = head_band(head, up).astype(np.float32).reshape(-1, 1, 2)
     ys, xs = np.nonzero((skin > 0) & (out == 0))
     assert len(xs) > 1000  # face and neck
-    dist = [cv2.pointPolygonTest(band, (float(x), float(y)), True) for x, y in zip(xs, ys, strict=True)]
+    dist = [
+        cv2.pointPolygonTest(band, (float(x), float(y)), True)
+        for x, y in zip(xs, ys, strict=True)
+    ]
     assert min(dist) >= -1  # within a pixel (rasterisation) of the polygon
     # and it is that band, not a larger box: the arm's hand (far right) lies outside
     assert cv2.pointPolygonTest(band, (360.0, 170.0), False) < 0
