@@ -1138,6 +1138,10 @@ class ViewTracker:
         obs = self.observe(
             frame, seg.arm, predicted, isolation=seg.rule, head_px=head, segmentation=seg
         )
+        if seg.rejoined is not None and self.state.mask is not None:
+            # the next frame tracks the arm without the pixels taken back from the head band
+            # (an arm mask over the face hides the head from the next head search)
+            self.state.mask = cv2.subtract(self.state.mask, seg.rejoined)
         if seg.head is None:
             return obs
         return replace(obs, hidden=head_band(seg.head, self.up_dir, self.params))

@@ -165,6 +165,12 @@ class EngineParams:
     head_half_width_scale, neck_length_scale : float
         The removed head-and-neck band, in head radii: half-width, and
         depth below the head centre.
+    head_cut_join_deg, head_cut_join_fill : float
+        :func:`limbscope.core.segment.isolate_arm` joins again a limb the
+        head removal cut in two (an upper arm passing under the face) when
+        the two pieces' ends at the cut point at each other within
+        ``head_cut_join_deg`` and the cut pixels fill at least
+        ``head_cut_join_fill`` of the hull between the ends (0 degrees: off).
     head_trunk_ratio : float
         The trunk (torso, neck, head; not a raised hand) is the part of the
         person at least ``head_trunk_ratio`` limb radii thick; the head is
@@ -267,6 +273,25 @@ class EngineParams:
     head_radius_ratio: float = 1.2
     head_half_width_scale: float = 1.5
     neck_length_scale: float = 1.8
+    #: segment.isolate_arm: a component the head removal cut off the chosen one is joined
+    #: again when their ends at the cut point at each other within this angle (deg; 0: off).
+    #: Opt-in (0 here; 45 measured): it fixes the 2D arm where an upper arm passes under the
+    #: face (held elbow session, cam1/cam2: shoulder, elbow, wrist within ~10 px instead of a
+    #: stub; coverage S/E/W 53/44/38 -> 89/76/71 %), but the held pitch-45 rows it fills come
+    #: out 7-48 deg off (cam0's foreshortened elbow and cam3's end-on shoulder, wrong before
+    #: too, now reach the fusion); motion default 96/89/90 -> 96/89/92 % with 4 new elbow
+    #: frames 23 deg off, dark-ring3 66/56/65 -> 66/55/60 (common-frame yaw 9.3 -> 10.0),
+    #: light-lab4 unchanged (53/59/57 -> 53/60/57).
+    #: Measured (the larger of the two ends' angles): an upper arm cut under the face in the
+    #: held elbow session 0-20 (straight arm), 23-43 (elbow bent inside the band); the other
+    #: arm or a neck strip beside the chosen arm 48-84; 40-55 also holds true joins whose
+    #: chosen piece ends at the elbow (no forearm behind its cut end to point with)
+    head_cut_join_deg: float = 0.0
+    #: ... and at least this fraction of the two ends' convex hull, outside the two
+    #: components, is skin the head removal took.  Measured: true joins 0.70-1.0 (default,
+    #: held elbow, dark-ring3), false ones (a raised arm to the other arm's shoulder across
+    #: the collar, dark-ring3 cam0, light-lab4 cam0/cam1) 0.27-0.58
+    head_cut_join_fill: float = 0.65
     #: segment.remove_head: the trunk (head, neck, torso) is the part of the person this many
     #: limb radii thick that holds its thickest point; the head is searched at its top
     head_trunk_ratio: float = 1.0
@@ -392,12 +417,18 @@ class EngineParams:
             "skin_edge_frac",
             "skin_edge_min_alpha",
             "orient_torso_ratio",
+            "head_cut_join_fill",
         )
         for name in fractions:
             if not 0 <= getattr(self, name) < 1:
                 raise ValueError(
                     f"EngineParams.{name}: must be in [0, 1), got {getattr(self, name)!r}"
                 )
+        if not 0 <= self.head_cut_join_deg < 90:
+            raise ValueError(
+                "EngineParams.head_cut_join_deg: must be in [0, 90), "
+                f"got {self.head_cut_join_deg!r}"
+            )
         k = self.shadow_rescue_open_px
         if isinstance(k, bool) or not isinstance(k, int) or k < 0 or (k > 0 and k % 2 == 0):
             raise ValueError(

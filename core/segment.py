@@ -23,7 +23,9 @@ Steps, each a small function:
    the person's foreground near its top, lab "up" from the calibration),
    then :func:`isolate_arm` picks the studied arm among the remaining skin
    components by the rules documented there (3D hints, previous frame
-   checked against the body midline, studied side, elongation), and
+   checked against the body midline, studied side, elongation), joins again
+   an arm the head removal cut in two where it passed in front of the face or
+   neck, and
    :func:`split_limbs` cuts the chosen component into limbs where limbs
    touch or cross (a forearm across the other arm, the arm in front of the
    other shoulder), the same rules picking among the limbs.
@@ -1121,6 +1123,8 @@ def isolate_arm(
     side_dir: NDArray | None = None,
     midline_px: NDArray | None = None,
     params: EngineParams | None = None,
+    cut: NDArray | None = None,
+    up_dir: NDArray | None = None,
 ) -> tuple[NDArray, str]:
     """Keep the skin component that is the studied arm.
 
@@ -1143,6 +1147,15 @@ def isolate_arm(
        the head is central and the other arm is on the opposite side.
     4. Otherwise the most elongated of the components at least 20 % of the
        largest (second-moment axis ratio): arms are long, heads round.
+
+    With ``cut`` (the skin pixels :func:`remove_head` took, the head and neck) and
+    ``params``, a limb that the head removal cut in two is joined again before that:
+    another component whose end at the cut faces the chosen one's end at the cut, with
+    cut skin between them and one of them coming from below the head (``up_dir``, lab
+    up; image up when None), joins it with the cut pixels between the two ends (see
+    :func:`_rejoin_cut`).  Otherwise an upper arm passing under the face leaves a
+    shoulder stub and a forearm-and-hand piece, and the previous-frame rule keeps
+    whichever the last frame held, for as long as the arm stays there.
 
     With ``params`` the chosen component is then split into limbs where limbs
     touch or cross (:func:`split_limbs`), and the same rules, in the same
@@ -1193,8 +1206,13 @@ def isolate_arm(
     if pick is None:
         pick = max(big, key=lambda i: _elongation(labels == i))
         rule = "most elongated"
+    comp = cv2.compare(labels, int(pick), cv2.CMP_EQ)
+    if cut is not None and params is not None and params.head_cut_join_deg > 0:
+        joined = _rejoin_cut(labels, int(pick), cut, params, up_dir)
+        if joined is not None:
+            comp, rule = joined, rule + "; rejoined across the head cut"
     return _split_pick(
-        cv2.compare(labels, int(pick), cv2.CMP_EQ),
+        comp,
         rule,
         params,
         hints_px,
@@ -1202,6 +1220,99 @@ def isolate_arm(
         side_dir,
         midline_px,
     )
+
+
+def _cut_end(piece: NDArray, near_cut: NDArray) -> tuple[NDArray, NDArray, NDArray] | None:
+    """A component's end at the head cut: its pixels touching the cut (``near_cut``, the cut
+    grown by one pixel), their centre, and the unit direction out of the component there
+    (from the centre of the component's pixels within the end's extent of it)."""
+    end = cv2.bitwise_and(piece, near_cut)
+    ys, xs = np.nonzero(end)
+    if len(xs) < 2:
+        return None
+    pts = np.column_stack([xs, ys]).astype(float)
+    c = pts.mean(axis=0)
+    reach = max(2.0, float(np.hypot(*(pts.max(axis=0) - pts.min(axis=0)))))
+    disc = np.zeros_like(piece)
+    cv2.circle(disc, (int(round(c[0])), int(round(c[1]))), int(math.ceil(reach)), 255, -1)
+    ys, xs = np.nonzero(cv2.bitwise_and(piece, disc))
+    u = c - np.array([xs.mean(), ys.mean()])
+    n = float(np.hypot(*u))
+    if n < 1e-6:
+        return None
+    return end, c, u / n
+
+
+def _rejoin_cut(
+    labels: NDArray, pick: int, cut: NDArray, p: EngineParams, up_dir: NDArray | None = None
+) -> NDArray | None:
+    """Component ``pick`` joined with the component the head removal cut off it, or None.
+
+    A component that touches ``cut`` continues ``pick`` across it when
+
+    * each one's end at the cut (:func:`_cut_end`) points at the other's within
+      ``head_cut_join_deg`` (two arms cut at the neck point down and outwards at their
+      cuts, not at each other);
+    * at least ``head_cut_join_fill`` of the convex hull of the two ends, outside the two
+      components, is cut skin (a limb passing in front of the face or neck is skin all the
+      way; a bridge from a raised arm to the other arm's shoulder crosses clothing);
+    * one of the two ends lies on the cut's lowest level along ``up_dir`` (the neck base):
+      the limb's root, the shoulder, is below the head, so the join restores a limb from its
+      shoulder side.  Two distal pieces (an elbow and a hand beside the head, the shoulder
+      hidden behind it) are not joined: the joined forearm alone was taken for a whole arm,
+      shoulder at the elbow (measured on light-lab4, cam1, where the wrong orientation then
+      stayed for the rest of the session).
+
+    The most aligned such component joins, with the cut pixels within that hull (the limb
+    through the band, not the face or neck beside it).
+    """
+    near_cut = cv2.dilate(cut, np.ones((3, 3), np.uint8))
+    touching = np.unique(labels[near_cut > 0])
+    touching = [int(i) for i in touching if i > 0]
+    if pick not in touching or len(touching) < 2:
+        return None
+    own = cv2.compare(labels, pick, cv2.CMP_EQ)
+    a = _cut_end(own, near_cut)
+    if a is None:
+        return None
+    up = np.array([0.0, -1.0]) if up_dir is None else np.asarray(up_dir, float)
+    ys, xs = np.nonzero(cut)
+    bottom = float((np.column_stack([xs, ys]) @ up).min()) + 1.5  # the neck base's level
+
+    def from_below(end: NDArray) -> bool:
+        ys, xs = np.nonzero(end)
+        return float((np.column_stack([xs, ys]) @ up).min()) <= bottom
+
+    a_below = from_below(a[0])
+    cos_max = math.cos(math.radians(p.head_cut_join_deg))
+    best, best_cos = None, -2.0
+    for i in touching:
+        if i == pick:
+            continue
+        other = cv2.compare(labels, i, cv2.CMP_EQ)
+        b = _cut_end(other, near_cut)
+        if b is None:
+            continue
+        g = b[1] - a[1]
+        d = float(np.hypot(*g))
+        if d < 1e-6:
+            continue
+        g /= d
+        worst = min(float(a[2] @ g), float(-(b[2] @ g)))
+        if worst < cos_max or worst <= best_cos:
+            continue
+        ys, xs = np.nonzero(cv2.bitwise_or(a[0], b[0]))
+        hull = cv2.convexHull(np.column_stack([xs, ys]).astype(np.int32))
+        bridge = np.zeros_like(own)
+        cv2.fillConvexPoly(bridge, hull, 255)
+        gap = cv2.subtract(bridge, cv2.bitwise_or(own, other))
+        fill = cv2.countNonZero(cv2.bitwise_and(gap, cut)) / max(1, cv2.countNonZero(gap))
+        if fill >= p.head_cut_join_fill and (a_below or from_below(b[0])):
+            best, best_cos = (other, bridge), worst
+    if best is None:
+        return None
+    other, bridge = best
+    return cv2.bitwise_or(cv2.bitwise_or(own, other), cv2.bitwise_and(bridge, cut))
 
 
 def _split_pick(
@@ -1452,6 +1563,11 @@ class Segmentation:
     head_template : ((H, W) uint8, (2,) centre) or None   the removed head-and-neck skin
                                and the head centre when the arm stayed clear of the face
                                (see :func:`segment_view`)
+    rejoined : (H, W) uint8 or None   the head-and-neck pixels ``arm`` took back where
+                               :func:`isolate_arm` joined an arm the head removal cut in two
+                               (not to be tracked as the arm into the next frame: that arm
+                               mask over the face hides the head from the next head search,
+                               and the face, kept, then overlaps it)
     """
 
     foreground: NDArray
@@ -1461,6 +1577,7 @@ class Segmentation:
     head: tuple[NDArray, float] | None = None
     head_fit: str = ""
     head_template: tuple[NDArray, NDArray] | None = None
+    rejoined: NDArray | None = None
 
 
 def segment_view(
@@ -1539,9 +1656,21 @@ def segment_view(
         template=template,
     )
     midline = None if head is None else head[0]
+    cut = None if head is None else cv2.subtract(skin_c, body)
     arm[box], rule = isolate_arm(
-        body, hints_px=hints, previous=prev, side_dir=side_dir, midline_px=midline, params=p
+        body,
+        hints_px=hints,
+        previous=prev,
+        side_dir=side_dir,
+        midline_px=midline,
+        params=p,
+        cut=cut,
+        up_dir=up_dir,
     )
+    rejoined = None
+    if cut is not None and "rejoined" in rule:
+        rejoined = np.zeros_like(fg)
+        rejoined[box] = cv2.bitwise_and(arm[box], cut)
     clear = None
     if head is not None:
         rule += " (head removed)"
@@ -1556,6 +1685,7 @@ def segment_view(
         head=head,
         head_fit=fit[0] if fit else "none",
         head_template=clear,
+        rejoined=rejoined,
     )
 
 

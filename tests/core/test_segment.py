@@ -7,6 +7,8 @@ MST-10 darkest).
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import cv2
 import numpy as np
 import pytest
@@ -413,6 +415,40 @@ def test_previous_frame_is_dropped_when_it_holds_the_other_arm():
     assert rule == "previous frame" and out[250, 60] > 0  # plain tracking follows the other arm
     out, rule = isolate_arm(m, previous=other, side_dir=side, midline_px=mid)
     assert rule == "studied side" and out[250, 260] > 0 and out[250, 60] == 0
+
+
+def test_isolate_arm_rejoins_an_arm_the_head_removal_cut_under_the_face():
+    # an arm raised across the neck: the head-and-neck band cuts it into a shoulder stub and
+    # the forearm-and-hand piece; the previous frame held only the stub (tracking locked on)
+    fg = np.zeros((400, 400), np.uint8)
+    skin = np.zeros_like(fg)
+    cv2.circle(fg, (200, 80), 36, 255, -1)  # head incl. hair
+    cv2.ellipse(skin, (200, 88), (28, 32), 0, 0, 360, 255, -1)  # face
+    cv2.rectangle(skin, (188, 110), (212, 140), 255, -1)  # neck
+    cv2.rectangle(fg, (150, 135), (250, 300), 255, -1)  # torso (clothed)
+    arm = np.zeros_like(fg)
+    cv2.line(arm, (160, 170), (330, 40), 255, 26)
+    other = np.zeros_like(fg)
+    cv2.line(other, (245, 150), (300, 290), 255, 26)  # the other arm, also touching the cut
+    for m in (arm, other):
+        skin |= m
+        fg |= m
+    body, head = remove_head(skin, fg, np.array([0.0, -1.0]))
+    assert head is not None
+    n, labels = cv2.connectedComponents(body, connectivity=8)
+    stub = cv2.compare(labels, int(labels[165, 165]), cv2.CMP_EQ)
+    assert n == 4 and (stub[arm > 0] > 0).mean() < 0.3  # stub, hand piece, other arm
+    on = replace(EngineParams(), head_cut_join_deg=45.0)
+    out, rule = isolate_arm(body, previous=stub, params=on)
+    assert (out[arm > 0] > 0).mean() < 0.3  # without the cut: the stub alone
+    cut = cv2.subtract(skin, body)
+    out, rule = isolate_arm(body, previous=stub, params=on, cut=cut)
+    assert "rejoined" in rule
+    assert (out[arm > 0] > 0).mean() >= 0.97 and not (out[other > 0] > 0).any()
+    face_neck = (skin > 0) & (arm == 0) & (other == 0)
+    assert (out[face_neck] > 0).sum() <= 0.01 * face_neck.sum()  # not the face or the neck
+    out, rule = isolate_arm(body, previous=stub, params=EngineParams(), cut=cut)
+    assert (out[arm > 0] > 0).mean() < 0.3  # off by default (EngineParams.head_cut_join_deg)
 
 
 # ---------------------------------------------------------------------------- limb split
