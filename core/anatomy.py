@@ -53,6 +53,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
+from limbscope.core.vec import finite
+from limbscope.core.vec import norm as vnorm
 from numpy.typing import NDArray
 
 JOINTS: tuple[str, str, str] = ("shoulder", "elbow", "wrist")
@@ -85,14 +87,14 @@ def _vec3(value: object, name: str) -> NDArray[np.float64]:
     arr = np.array(value, dtype=np.float64).reshape(-1)
     if arr.shape != (3,):
         raise ValueError(f"JointEllipse.{name} must have shape (3,), got {np.shape(value)}.")
-    if not np.all(np.isfinite(arr)):
+    if not finite(arr):
         raise ValueError(f"JointEllipse.{name} must be finite, got {arr.tolist()}.")
     return arr
 
 
 def _unit(value: object, name: str) -> NDArray[np.float64]:
     arr = _vec3(value, name)
-    norm = float(np.linalg.norm(arr))
+    norm = vnorm(arr)
     if abs(norm - 1.0) > UNIT_TOL:
         raise ValueError(f"JointEllipse.{name} must be a unit vector, got length {norm:.6g}.")
     return arr / norm

@@ -23,6 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from limbscope.core.camera import Camera
+from limbscope.core.vec import finite, row_norms
+from limbscope.core.vec import norm as vnorm
 from numpy.typing import NDArray
 
 #: Fraction of a segment's medial line trimmed at each end before the line
@@ -124,7 +126,7 @@ def _plane_residual_deg(
     ang_dir = abs(float(n @ direction))  # sin of the angle between the axis and the plane
     q = point + ((centre - point) @ direction) * direction
     dist = abs(float(n @ q - d))
-    depth = max(float(np.linalg.norm(q - centre)), 1e-9)
+    depth = max(vnorm(q - centre), 1e-9)
     return math.degrees(max(math.asin(min(ang_dir, 1.0)), math.atan2(dist, depth)))
 
 
@@ -246,9 +248,9 @@ def split_medial(
         return None, None
 
     def nearest(x: NDArray | None, default: int) -> int:
-        if x is None or not np.all(np.isfinite(x)):
+        if x is None or not finite(x):
             return default
-        return int(np.argmin(np.linalg.norm(medial - x, axis=1)))
+        return int(np.argmin(row_norms(medial - x, axis=1)))
 
     i_s = nearest(shoulder, 0)
     i_e = nearest(elbow, medial.shape[0] // 2)

@@ -26,6 +26,7 @@ import cv2
 import numpy as np
 from limbscope.core.errors import CalibrationError
 from limbscope.core.memo import Memo
+from limbscope.core.vec import row_norms
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = [
@@ -298,7 +299,7 @@ class Camera:
             Ki = self.K_inv
             xn = _points(x, 2) @ Ki[:2, :2].T + Ki[:2, 2]
         d = np.column_stack([xn, np.ones(len(xn))]) @ R  # = (R^T d_cam)^T
-        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        d /= row_norms(d, axis=1, keepdims=True)
         return self.centre.copy(), d
 
 
@@ -482,7 +483,7 @@ def _dlt(Rt: NDArray, xn: NDArray, use: NDArray) -> NDArray:
     rows = np.empty((N, V, 2, 4))
     rows[:, :, 0, :] = (xs[..., 0:1] * Rt[:, None, 2, :] - Rt[:, None, 0, :]).transpose(1, 0, 2)
     rows[:, :, 1, :] = (xs[..., 1:2] * Rt[:, None, 2, :] - Rt[:, None, 1, :]).transpose(1, 0, 2)
-    rows /= np.linalg.norm(rows, axis=-1, keepdims=True)
+    rows /= row_norms(rows, axis=-1, keepdims=True)
     rows *= use.T[:, :, None, None]
     A = rows.reshape(N, 2 * V, 4)
     # The null vector of A is the smallest eigenvector of A^T A (4x4, batched, cheap).
@@ -517,7 +518,7 @@ def triangulate_normalized(cams: Sequence[Camera], xn: ArrayLike) -> NDArray:
 def _reprojection_errors(cams: Sequence[Camera], X: NDArray, x: NDArray) -> NDArray:
     """(V, N) pixel distance between ``project(X)`` and ``x`` (with distortion)."""
     return np.stack(
-        [np.linalg.norm(c.project(X) - xv, axis=1) for c, xv in zip(cams, x, strict=True)]
+        [row_norms(c.project(X) - xv, axis=1) for c, xv in zip(cams, x, strict=True)]
     )
 
 

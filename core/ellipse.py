@@ -25,6 +25,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from limbscope.core.vec import norm as vnorm
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import least_squares
 
@@ -65,7 +66,9 @@ class Ellipse2D:
     def __post_init__(self) -> None:
         c = np.array(self.centre, dtype=np.float64).reshape(2)
         a, b, phi = float(self.a), float(self.b), float(self.phi)
-        if not (np.all(np.isfinite(c)) and np.isfinite(phi) and np.isfinite(a) and a > 0 and b > 0):
+        c0, c1 = c.tolist()
+        if not (math.isfinite(c0) and math.isfinite(c1) and math.isfinite(phi)
+                and math.isfinite(a) and a > 0 and b > 0):
             raise ValueError(f"invalid ellipse: centre={c}, a={a}, b={b}, phi={phi}")
         if b > a:  # keep a >= b: the major axis turns by 90 degrees
             a, b, phi = b, a, phi + np.pi / 2
@@ -102,8 +105,9 @@ class Ellipse2D:
 
 def _wrap_half_turn(phi: float) -> float:
     """Wrap an axis angle to ``(-pi/2, pi/2]``."""
-    phi = float(np.mod(phi + np.pi / 2, np.pi) - np.pi / 2)
-    return np.pi / 2 if phi == -np.pi / 2 else phi
+    # Python's float % is numpy's float mod (fmod, then the divisor's sign), without the ufunc
+    phi = (float(phi) + math.pi / 2) % math.pi - math.pi / 2
+    return math.pi / 2 if phi == -math.pi / 2 else phi
 
 
 @dataclass(frozen=True)
@@ -263,7 +267,7 @@ def _line_normaliser(lines: NDArray) -> tuple[NDArray, float]:
     nn = n.T @ n
     mid = np.linalg.solve(nn + 1e-12 * max(float(np.trace(nn)), 1e-300) * np.eye(2), -(n.T @ c))
     scale = float(np.sqrt(np.mean((n @ mid + c) ** 2)))
-    if not np.isfinite(scale) or scale <= 1e-9 * max(float(np.linalg.norm(mid)), 1.0):
+    if not np.isfinite(scale) or scale <= 1e-9 * max(vnorm(mid), 1.0):
         scale = 1.0  # all lines through one point: nothing to scale (the fit will say so)
     return mid, scale
 
@@ -360,7 +364,10 @@ def _dual_fit(lines: NDArray) -> tuple[Ellipse2D | None, str]:
 # ---------------------------------------------------------- general LSQ fit
 def _unpack(p: NDArray) -> Ellipse2D:
     # axes bounded to e^+-30 of the normalised data spread: the optimiser cannot overflow
-    return Ellipse2D(p[:2], np.exp(np.clip(p[2], -30, 30)), np.exp(np.clip(p[3], -30, 30)), p[4])
+    # (min/max of Python floats clip as np.clip does, NaN included, at a fraction of its cost)
+    la, lb = float(p[2]), float(p[3])
+    return Ellipse2D(p[:2], np.exp(min(max(la, -30.0), 30.0)), np.exp(min(max(lb, -30.0), 30.0)),
+                     p[4])
 
 
 def _pack(e: Ellipse2D) -> NDArray:
@@ -986,7 +993,9 @@ def fit_ellipse_constraints(
         return EllipseFit(None, "no proper ellipse fits: the least-squares optimum "
                                 "degenerates to a flat or unbounded conic")
     e = _denormalise(_unpack(best.x), mu, s)
-    r = np.concatenate([point_residuals(e, pts), tangent_residuals(e, ln)])
+    r = tangent_residuals(e, ln)
+    if len(pts):  # (no points: the concatenation would be the tangent residuals as they are)
+        r = np.concatenate([point_residuals(e, pts), r])
     return EllipseFit(e, "", float(np.sqrt(np.mean(r**2))))
 
 

@@ -78,6 +78,8 @@ from limbscope.core.segment import (
     side_direction,
     up_direction,
 )
+from limbscope.core.vec import finite, row_norms
+from limbscope.core.vec import norm as vnorm
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
@@ -260,17 +262,17 @@ def contour_points_many(
     if med.shape[0] < 5 or con.shape[0] < 8 or len(xs) == 0:
         return out
     m = med.shape[0]
-    dist = np.linalg.norm(med[None, :, :] - xs[:, None, :], axis=2)  # (S, M)
+    dist = row_norms(med[None, :, :] - xs[:, None, :], axis=2)  # (S, M)
     h = max(2, m // 40)
     rows, origins, normals = [], [], []
     for r, x in enumerate(xs):
-        if not np.all(np.isfinite(x)):
+        if not finite(x):
             continue
         i = int(np.argmin(dist[r]))
         if dist[r, i] > max_offset_px or i in (0, m - 1):
             continue
         t = med[min(i + h, m - 1)] - med[max(i - h, 0)]
-        norm = np.linalg.norm(t)
+        norm = vnorm(t)
         if norm == 0:
             continue
         t /= norm

@@ -72,6 +72,8 @@ from limbscope.core.ellipse import (
     tangent_residuals,
 )
 from limbscope.core.memo import Memo
+from limbscope.core.vec import finite, row_norms
+from limbscope.core.vec import norm as vnorm
 from numpy.typing import NDArray
 
 __all__ = [
@@ -140,7 +142,7 @@ def _valid_points(p: object) -> NDArray | None:
     arr = np.asarray(p, dtype=np.float64)
     if arr.shape != (2, 2):
         raise ValueError(f"joint contour points must have shape (2, 2), got {arr.shape}")
-    return arr if np.all(np.isfinite(arr)) else None
+    return arr if finite(arr) else None
 
 
 def joint_centres(
@@ -215,7 +217,7 @@ def cross_section_normals(centres: Mapping[str, NDArray]) -> dict[str, NDArray |
     raw = {"wrist": el - wr, "elbow": sh - wr, "shoulder": el - sh}  # thesis eq. 4.8
     out: dict[str, NDArray | None] = {}
     for joint, v in raw.items():
-        n = float(np.linalg.norm(v))
+        n = vnorm(v)
         out[joint] = v / n if np.isfinite(n) and n > 1e-6 else None
     return out
 
@@ -334,14 +336,14 @@ def _tangent_lines_in_plane(
     basis = _plane_basis(normal)
     d_n = d @ normal
     dp = d - d_n[:, None] * normal  # in-plane component of the ray direction
-    keep = np.linalg.norm(dp, axis=1) >= 0.05  # a ray nearly along the limb: no constraint
+    keep = row_norms(dp, axis=1) >= 0.05  # a ray nearly along the limb: no constraint
     o, d_n, dp, f = o[keep], d_n[keep], dp[keep], f[keep]
     rel = o - centre
     q = rel @ basis.T  # ray origin projected into plane coordinates
     u = dp @ basis.T
-    nrm = np.column_stack([-u[:, 1], u[:, 0]]) / np.linalg.norm(u, axis=1)[:, None]
+    nrm = np.column_stack([-u[:, 1], u[:, 0]]) / row_norms(u, axis=1)[:, None]
     lines = np.column_stack([nrm, -np.sum(nrm * q, axis=1)])
-    px_per_m = f / np.linalg.norm(rel, axis=1)
+    px_per_m = f / row_norms(rel, axis=1)
     rays = np.column_stack([q, rel @ normal, u, d_n, px_per_m])
     return lines, rays
 
@@ -604,7 +606,7 @@ def silhouette_points(e: JointEllipse, apex: NDArray) -> NDArray | None:
     """
     u, v = e.major, _cross(e.normal, e.major)
     o = np.array([(apex - e.centre) @ u / e.a, (apex - e.centre) @ v / e.b])
-    r = float(np.linalg.norm(o))
+    r = vnorm(o)
     if r <= 1.0:
         return None
     t = np.arctan2(o[1], o[0]) + np.array([1.0, -1.0]) * np.arccos(1.0 / r)
@@ -784,7 +786,7 @@ def _one_joint(
     robust_px: float | None = None,
 ) -> tuple[JointEllipse | None, str, float]:
     nan = float("nan")
-    if not np.all(np.isfinite(centre)):
+    if not finite(centre):
         seen = sum(_valid_points(p) is not None for p in points.get(joint, {}).values())
         return None, f"centre not triangulated: seen by {seen} view(s), need 2", nan
     if normal is None:
