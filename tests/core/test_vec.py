@@ -58,3 +58,32 @@ def test_unpack_equals_the_np_clip_form():
         got = _unpack(p)
         assert (got.a, got.b, got.phi) == (ref.a, ref.b, ref.phi)
         assert np.array_equal(got.centre, ref.centre)
+
+
+def test_cholesky_solve5_equals_the_loop_form():
+    from limbscope.core.ellipse import _cholesky_solve, _cholesky_solve5
+
+    rng = np.random.default_rng(5)
+    cases = 0
+    for trial in range(6000):
+        M = rng.normal(size=(5, 5)) * 10.0 ** rng.integers(-8, 8)
+        kind = trial % 5
+        if kind == 0:
+            A = M @ M.T  # positive definite
+        elif kind == 1:
+            A = M @ M.T + np.diag(rng.uniform(0, 1e-3, 5))
+        elif kind == 2:
+            A = (M + M.T) / 2  # usually indefinite
+        elif kind == 3:
+            A = M[:, :3] @ M[:, :3].T  # singular
+        else:
+            A = M @ M.T
+            A[rng.integers(5), rng.integers(5)] = rng.choice([np.nan, np.inf, -np.inf, 0.0])
+        b = (rng.normal(size=5) * 10.0 ** rng.integers(-8, 8)).tolist()
+        A = A.tolist()
+        ref, got = _cholesky_solve(A, b), _cholesky_solve5(A, b)
+        assert (ref is None) == (got is None)
+        if ref is not None:
+            cases += 1
+            assert all(r == g or (r != r and g != g) for r, g in zip(ref, got, strict=True))
+    assert cases > 1500
