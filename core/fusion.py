@@ -98,6 +98,16 @@ RELABEL_PATIENCE = 5
 #: 59) against 6.8 (p90 12) for the palm's.  A frame without a palm then has a
 #: gap in wrist roll rather than a value that is wrong by tens of degrees.
 ROLL_NEEDS_PALM = True
+#: Report a wrist only in frames that also have an elbow.  Without the elbow
+#: nothing ties the distal end the views found to the forearm: where the hand
+#: is at the head, the views' arms end at the elbow (the head removal cuts the
+#: forearm away) and that end, taken for the wrist, triangulates consistently.
+#: Measured on the motion phantoms, wrists reported without an elbow were a
+#: median 248 / 53 / 80 mm from the truth (default / dark-ring3 / light-lab4;
+#: 10, 19 and 21 of them over 100 mm) against 8 / 24 / 32 mm with one.  The
+#: tracker keeps such a wrist (its state is unchanged); only the output omits it.
+#: No angle changes: elbow angle and wrist roll need the elbow anyway.
+WRIST_NEEDS_ELBOW = True
 #: Joints whose contour points are re-measured in every view at the projection
 #: of their triangulated centre, so that all views cut the same cross-section.
 #: The 2D wrist is the deepest convexity defect between hand and forearm, which
@@ -313,6 +323,8 @@ class FrameFusion:
     ) -> list[FrameResult]:
         """Fuse one frame set; returns the results that are final (in frame order)."""
         ellipses = self._reconstruct(frame, observations)
+        if WRIST_NEEDS_ELBOW and self.method != "thesis" and ellipses.get("elbow") is None:
+            ellipses = {**ellipses, "wrist": None}
         result = frame_result(frame, time_s, ellipses, self.side)
         if not self.smooth:
             result = self._roll_checked(result)

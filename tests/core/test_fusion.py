@@ -172,7 +172,9 @@ def test_temporal_filter_averages_axes_as_lines(rig):
         m = (-1) ** k * np.array([0.0, np.cos(angles[k]), np.sin(angles[k])])
         return JointEllipse(np.array([0.0, 0.0, 1.0]), np.array([1.0, 0, 0]), m, 0.03, 0.02)
 
-    fusion._reconstruct = lambda frame, obs: {"shoulder": None, "elbow": None,
+    elbow = JointEllipse(np.array([0.0, 0.0, 1.3]), np.array([0, 0, 1.0]),
+                         np.array([1.0, 0, 0]), 0.04, 0.03)  # a wrist is reported with its elbow
+    fusion._reconstruct = lambda frame, obs: {"shoulder": None, "elbow": elbow,
                                                "wrist": wrist(frame)}
     out = []
     for k in range(7):
@@ -340,3 +342,36 @@ def test_a_view_cannot_contradict_a_joint_hidden_by_its_head_removal(rig):
     assert fusion._off_silhouette({"a": hidden}, {"shoulder": X}) == set()
     elsewhere = replace(obs, hidden=band + [0.0, 100.0])  # a band that does not hold it
     assert fusion._off_silhouette({"a": elsewhere}, {"shoulder": X}) == {"shoulder"}
+
+
+@pytest.mark.parametrize("smooth", [False, True])
+def test_a_wrist_is_reported_only_with_its_elbow(rig, monkeypatch, smooth):
+    """Frames without an elbow report no wrist (nothing ties it to the forearm); the
+    tracker's own state keeps it, and frames with both keep both."""
+    S, E, W = np.array([0.2, 0.0, 1.4]), np.array([0.2, 0.0, 1.12]), np.array([0.2, 0.25, 1.12])
+    hinge = np.array([1.0, 0.0, 0.0])
+    full = {
+        "shoulder": JointEllipse(S, np.array([0, 0, -1.0]), hinge, 0.05, 0.04),
+        "elbow": JointEllipse(E, np.array([0, 0.7071, 0.7071]), hinge, 0.04, 0.03),
+        "wrist": JointEllipse(W, np.array([0, 1.0, 0]), np.array([0, 0, 1.0]), 0.03, 0.02),
+    }
+    fusion = FrameFusion(rig, "right", smooth=smooth, window=3)
+    monkeypatch.setattr(
+        fusion, "_consistent",
+        lambda frame, obs, points: {**full, "elbow": None} if frame % 2 else dict(full),
+    )
+    monkeypatch.setattr(fusion, "_palm_roll", lambda frame, obs, ellipses: ellipses)
+    out = []
+    for k in range(6):
+        out += fusion.push(k, k / 15, {})
+    out += fusion.flush()
+    assert [r.frame for r in out] == list(range(6))
+    for r in out:
+        if r.frame % 2:
+            assert r.ellipses["wrist"] is None and r.ellipses["elbow"] is None
+            assert r.ellipses["shoulder"] is not None
+        else:
+            assert r.ellipses["wrist"] is not None
+            np.testing.assert_allclose(r.ellipses["wrist"].centre, W, atol=1e-12)
+    # the 3D state still holds the last measured wrist (it tracks the arm through the gap)
+    np.testing.assert_allclose(fusion.previous["wrist"].centre, W, atol=1e-12)
