@@ -80,6 +80,14 @@ SHAPE_CONDITION_MAX = 10.0
 #: (metres): from a small child's upper arm / forearm to a very tall adult's
 #: (adult humerus 0.26-0.37 m, radius 0.20-0.29 m; anthropometric tables).
 SEGMENT_RANGE_M = {"upper": (0.12, 0.45), "fore": (0.10, 0.40)}
+#: Upper-arm to forearm length ratio (joint centre to joint centre) of a human
+#: arm: about 1.27 in anthropometric tables (Winter: 0.186 and 0.146 of the
+#: height), 1.05-1.06 on the phantoms; the range leaves room for joint-centre
+#: noise and other proportions.  Segment lengths remembered out of it are
+#: forgotten (:meth:`FrameFusion._forget_disproportionate_lengths`).
+SEGMENT_RATIO_RANGE = (0.75, 1.6)
+#: Entries each length memory needs before its proportion is judged.
+SEGMENT_RATIO_MIN_ENTRIES = 5
 #: Frames over which the shoulder end must be the more stationary one, and
 #: the spread (metres) above which a moving "shoulder" is taken seriously.
 END_TRACK_FRAMES = 30
@@ -1000,11 +1008,33 @@ class FrameFusion:
             self.lengths["upper"].append(float(np.linalg.norm(E.centre - S.centre)))
         if E is not None and W is not None:
             self.lengths["fore"].append(float(np.linalg.norm(W.centre - E.centre)))
+        self._forget_disproportionate_lengths()
         if self._bent_now and S is not None and E is not None and W is not None:
             self.bent_lengths["upper"].append(float(np.linalg.norm(E.centre - S.centre)))
             self.bent_lengths["fore"].append(float(np.linalg.norm(W.centre - E.centre)))
         for j in frame_joints:
             self.last_seen[j] = frame
+
+    def _forget_disproportionate_lengths(self) -> None:
+        """Forget segment lengths learnt out of human proportion (:data:`SEGMENT_RATIO_RANGE`).
+
+        The lengths judge every later elbow (:meth:`_implausible`) and place the
+        predicted ones (:meth:`_predict`), so lengths learnt from wrong early
+        elbows lock in: right elbows then fail the length check and predicted
+        ones keep the wrong lengths.  Measured on light-lab4 with ``orient_torso``:
+        the memory settled at 0.14 m upper arm and 0.34 m forearm (truth 0.25 and
+        0.24) by frame 40 and kept it; the humerus came out 4.05 in short.
+        Forgetting them: humerus +0.34 in, elbow angles in 84 frames instead of 60.
+        (It never fires on the three phantoms with the default 2D stage.)
+        """
+        lo, hi = SEGMENT_RATIO_RANGE
+        for memory in (self.lengths, self.bent_lengths):
+            if min(len(v) for v in memory.values()) < SEGMENT_RATIO_MIN_ENTRIES:
+                continue
+            ratio = float(np.median(memory["upper"])) / float(np.median(memory["fore"]))
+            if not lo <= ratio <= hi:
+                for v in memory.values():
+                    v.clear()
 
     # --------------------------------------------------------- temporal filter
     def _smoothed(self, i: int) -> FrameResult:

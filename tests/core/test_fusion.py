@@ -375,3 +375,15 @@ def test_a_wrist_is_reported_only_with_its_elbow(rig, monkeypatch, smooth):
             np.testing.assert_allclose(r.ellipses["wrist"].centre, W, atol=1e-12)
     # the 3D state still holds the last measured wrist (it tracks the arm through the gap)
     np.testing.assert_allclose(fusion.previous["wrist"].centre, W, atol=1e-12)
+
+
+@pytest.mark.parametrize(("upper", "fore", "kept"), [(0.28, 0.26, True), (0.14, 0.34, False),
+                                                     (0.40, 0.20, False)])
+def test_segment_lengths_out_of_human_proportion_are_forgotten(rig, upper, fore, kept):
+    fusion = FrameFusion(rig, "right")
+    for memory in (fusion.lengths, fusion.bent_lengths):
+        memory["upper"].extend([upper] * 6)
+        memory["fore"].extend([fore] * 6)
+    fusion._update_state(0, {"shoulder": None, "elbow": None, "wrist": None})
+    for memory in (fusion.lengths, fusion.bent_lengths):
+        assert (len(memory["upper"]), len(memory["fore"])) == ((6, 6) if kept else (0, 0))
