@@ -235,18 +235,23 @@ def test_segment_length_check(rig, scale, flagged):
     assert fusion._implausible({"shoulder": S, "elbow": E, "wrist": None}) == flagged
 
 
+def _bent_arm() -> dict[str, JointEllipse]:
+    """Shoulder, elbow and wrist sections of a right arm bent 90 degrees at the elbow."""
+    S, E, W = np.array([0.2, 0.0, 1.4]), np.array([0.2, 0.0, 1.12]), np.array([0.2, 0.25, 1.12])
+    hinge = np.array([1.0, 0.0, 0.0])
+    return {
+        "shoulder": JointEllipse(S, np.array([0, 0, -1.0]), hinge, 0.05, 0.04),
+        "elbow": JointEllipse(E, np.array([0, 0.7071, 0.7071]), hinge, 0.04, 0.03),
+        "wrist": JointEllipse(W, np.array([0, 1.0, 0]), np.array([0, 0, 1.0]), 0.03, 0.02),
+    }
+
+
 @pytest.mark.parametrize("smooth", [False, True])
 def test_wrist_roll_is_a_gap_without_the_palm(rig, monkeypatch, smooth):
     """Frames whose palm sections failed keep their wrist but report no wrist roll."""
     import limbscope.core.fusion as fusion_module
 
-    S, E, W = np.array([0.2, 0.0, 1.4]), np.array([0.2, 0.0, 1.12]), np.array([0.2, 0.25, 1.12])
-    hinge = np.array([1.0, 0.0, 0.0])
-    ellipses = {
-        "shoulder": JointEllipse(S, np.array([0, 0, -1.0]), hinge, 0.05, 0.04),
-        "elbow": JointEllipse(E, np.array([0, 0.7071, 0.7071]), hinge, 0.04, 0.03),
-        "wrist": JointEllipse(W, np.array([0, 1.0, 0]), np.array([0, 0, 1.0]), 0.03, 0.02),
-    }
+    ellipses = _bent_arm()
     palm = np.array([1.0, 0.0, 1.0]) / math.sqrt(2.0)  # 45 degrees from the wrist's own axis
     frame_of = {}
     monkeypatch.setattr(fusion_module, "palm_axis",
@@ -348,13 +353,8 @@ def test_a_view_cannot_contradict_a_joint_hidden_by_its_head_removal(rig):
 def test_a_wrist_is_reported_only_with_its_elbow(rig, monkeypatch, smooth):
     """Frames without an elbow report no wrist (nothing ties it to the forearm); the
     tracker's own state keeps it, and frames with both keep both."""
-    S, E, W = np.array([0.2, 0.0, 1.4]), np.array([0.2, 0.0, 1.12]), np.array([0.2, 0.25, 1.12])
-    hinge = np.array([1.0, 0.0, 0.0])
-    full = {
-        "shoulder": JointEllipse(S, np.array([0, 0, -1.0]), hinge, 0.05, 0.04),
-        "elbow": JointEllipse(E, np.array([0, 0.7071, 0.7071]), hinge, 0.04, 0.03),
-        "wrist": JointEllipse(W, np.array([0, 1.0, 0]), np.array([0, 0, 1.0]), 0.03, 0.02),
-    }
+    full = _bent_arm()
+    W = full["wrist"].centre
     fusion = FrameFusion(rig, "right", smooth=smooth, window=3)
     monkeypatch.setattr(
         fusion, "_consistent",
