@@ -364,10 +364,7 @@ def _dual_fit(lines: NDArray) -> tuple[Ellipse2D | None, str]:
 # ---------------------------------------------------------- general LSQ fit
 def _unpack(p: NDArray) -> Ellipse2D:
     # axes bounded to e^+-30 of the normalised data spread: the optimiser cannot overflow
-    # (min/max of Python floats clip as np.clip does, NaN included, at a fraction of its cost)
-    la, lb = float(p[2]), float(p[3])
-    return Ellipse2D(p[:2], np.exp(min(max(la, -30.0), 30.0)), np.exp(min(max(lb, -30.0), 30.0)),
-                     p[4])
+    return Ellipse2D(p[:2], np.exp(np.clip(p[2], -30, 30)), np.exp(np.clip(p[3], -30, 30)), p[4])
 
 
 def _pack(e: Ellipse2D) -> NDArray:
@@ -665,53 +662,6 @@ def _cholesky_solve(A: list[list[float]], b: list[float]) -> list[float] | None:
     return x
 
 
-def _cholesky_solve5(A: list[list[float]], b: list[float]) -> list[float] | None:
-    """:func:`_cholesky_solve` of a 5 x 5 system, unrolled: the same operations in the same
-    order (so the same floats), without the loops' bookkeeping (the LM's inner step)."""
-    a00 = A[0][0]
-    if not a00 > 0.0 or not math.isfinite(a00):
-        return None
-    l00 = math.sqrt(a00)
-    l10 = A[1][0] / l00
-    acc = A[1][1] - l10 * l10
-    if not acc > 0.0 or not math.isfinite(acc):
-        return None
-    l11 = math.sqrt(acc)
-    l20 = A[2][0] / l00
-    l21 = (A[2][1] - l20 * l10) / l11
-    acc = A[2][2] - l20 * l20 - l21 * l21
-    if not acc > 0.0 or not math.isfinite(acc):
-        return None
-    l22 = math.sqrt(acc)
-    l30 = A[3][0] / l00
-    l31 = (A[3][1] - l30 * l10) / l11
-    l32 = (A[3][2] - l30 * l20 - l31 * l21) / l22
-    acc = A[3][3] - l30 * l30 - l31 * l31 - l32 * l32
-    if not acc > 0.0 or not math.isfinite(acc):
-        return None
-    l33 = math.sqrt(acc)
-    l40 = A[4][0] / l00
-    l41 = (A[4][1] - l40 * l10) / l11
-    l42 = (A[4][2] - l40 * l20 - l41 * l21) / l22
-    l43 = (A[4][3] - l40 * l30 - l41 * l31 - l42 * l32) / l33
-    acc = A[4][4] - l40 * l40 - l41 * l41 - l42 * l42 - l43 * l43
-    if not acc > 0.0 or not math.isfinite(acc):
-        return None
-    l44 = math.sqrt(acc)
-    b0, b1, b2, b3, b4 = b
-    y0 = b0 / l00
-    y1 = (b1 - l10 * y0) / l11
-    y2 = (b2 - l20 * y0 - l21 * y1) / l22
-    y3 = (b3 - l30 * y0 - l31 * y1 - l32 * y2) / l33
-    y4 = (b4 - l40 * y0 - l41 * y1 - l42 * y2 - l43 * y3) / l44
-    x4 = y4 / l44
-    x3 = (y3 - l43 * x4) / l33
-    x2 = (y2 - l32 * x3 - l42 * x4) / l22
-    x1 = (y1 - l21 * x2 - l31 * x3 - l41 * x4) / l11
-    x0 = (y0 - l10 * x1 - l20 * x2 - l30 * x3 - l40 * x4) / l00
-    return [x0, x1, x2, x3, x4]
-
-
 def _lm_tangents(rows: list[tuple[float, float, float, float]], p0: NDArray,
                  f_scale: float | None, max_nfev: int, tol: float) -> _Solution | None:
     """:func:`_levenberg_marquardt` for tangent lines alone, in Python floats.
@@ -781,7 +731,7 @@ def _lm_tangents(rows: list[tuple[float, float, float, float]], p0: NDArray,
             A = [row[:] for row in H]
             for i in rng:
                 A[i][i] += lam * d[i]
-            step = _cholesky_solve5(A, [-v for v in g])
+            step = _cholesky_solve(A, [-v for v in g])
             if step is not None and all(math.isfinite(v) for v in step):
                 p_new = [a + b for a, b in zip(p, step, strict=True)]
                 ev = _tangent_eval(p_new, rows)
@@ -1040,9 +990,7 @@ def fit_ellipse_constraints(
         return EllipseFit(None, "no proper ellipse fits: the least-squares optimum "
                                 "degenerates to a flat or unbounded conic")
     e = _denormalise(_unpack(best.x), mu, s)
-    r = tangent_residuals(e, ln)
-    if len(pts):  # (no points: the concatenation would be the tangent residuals as they are)
-        r = np.concatenate([point_residuals(e, pts), r])
+    r = np.concatenate([point_residuals(e, pts), tangent_residuals(e, ln)])
     return EllipseFit(e, "", float(np.sqrt(np.mean(r**2))))
 
 

@@ -936,7 +936,7 @@ def remove_head(
     head : ((2,) centre, radius) or None when no head was found
     """
     p = params or EngineParams()
-    up = np.array([0.0, -1.0]) if up_dir is None else np.asarray(up_dir, float)
+    up = _image_up(up_dir)
     body = skin if foreground is None else cv2.bitwise_or(foreground, skin)
     x, y, w, h = cv2.boundingRect(body)
     if w < 3 or h < 3:
@@ -1063,7 +1063,7 @@ def head_band(
     ``head`` (centre, radius): where the studied arm, crossing the face or neck, may have
     been cut away with the head."""
     p = params or EngineParams()
-    up = np.array([0.0, -1.0]) if up_dir is None else np.asarray(up_dir, float)
+    up = _image_up(up_dir)
     across = np.array([-up[1], up[0]])
     (lo, hi), (lo_x, hi_x) = _head_band_limits(np.asarray(head[0], float), head[1], up, across, p)
     return np.array(
@@ -1104,6 +1104,11 @@ def _top_band(mask: NDArray, up: NDArray, across: NDArray, frac: float) -> NDArr
     height = np.vstack([c.reshape(-1, 2) for c in cs]).astype(float) @ up
     top = height.max() - frac * (height.max() - height.min())
     return _band(mask.shape[1], mask.shape[0], up, across, top, height.max() + 1)
+
+
+def _image_up(up_dir: NDArray | None) -> NDArray:
+    """The lab's up direction in the image (:func:`up_direction`), image up when None."""
+    return np.array([0.0, -1.0]) if up_dir is None else np.asarray(up_dir, float)
 
 
 def _band(w: int, h: int, d: NDArray, e: NDArray, lo: float, hi: float) -> NDArray:
@@ -1275,7 +1280,7 @@ def _rejoin_cut(
     a = _cut_end(own, near_cut)
     if a is None:
         return None
-    up = np.array([0.0, -1.0]) if up_dir is None else np.asarray(up_dir, float)
+    up = _image_up(up_dir)
     ys, xs = np.nonzero(cut)
     bottom = float((np.column_stack([xs, ys]) @ up).min()) + 1.5  # the neck base's level
 
@@ -1656,7 +1661,7 @@ def segment_view(
         template=template,
     )
     midline = None if head is None else head[0]
-    cut = None if head is None else cv2.subtract(skin_c, body)
+    cut = None if head is None or p.head_cut_join_deg <= 0 else cv2.subtract(skin_c, body)
     arm[box], rule = isolate_arm(
         body,
         hints_px=hints,
@@ -1668,9 +1673,11 @@ def segment_view(
         up_dir=up_dir,
     )
     rejoined = None
-    if cut is not None and "rejoined" in rule:
-        rejoined = np.zeros_like(fg)
-        rejoined[box] = cv2.bitwise_and(arm[box], cut)
+    if cut is not None:
+        taken = cv2.bitwise_and(arm[box], cut)  # body holds no cut pixel: only a join adds them
+        if cv2.countNonZero(taken):
+            rejoined = np.zeros_like(fg)
+            rejoined[box] = taken
     clear = None
     if head is not None:
         rule += " (head removed)"
@@ -1702,7 +1709,7 @@ def _clear_head(
     """The removed head-and-neck skin (image-sized mask, head centre) when the arm stays
     clear of the face: none of it above the chin (one head radius below the centre) within
     ``head_half_width_scale`` head radii of the head's vertical; None otherwise."""
-    up = np.array([0.0, -1.0]) if up_dir is None else np.asarray(up_dir, float)
+    up = _image_up(up_dir)
     across = np.array([-up[1], up[0]])
     c, r = np.asarray(head[0], float), float(head[1])
     h, w = skin.shape
